@@ -1,0 +1,1 @@
+//! The per-step arbitration logic, independent of DDS.

@@ -1,0 +1,1 @@
+//! The algorithm core (BAgger): no ROS types in here.

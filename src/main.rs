@@ -1,0 +1,34 @@
+//! `bagger`: the arbiter node, the novice node, and the offline tools.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(name = "bagger", version, about = "BAgger runtime safety arbiter for ROS 2")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// The ROS 2 arbiter node: gates novice against expert, records queries, retrains.
+    Arbiter(cli::arbiter::Args),
+    /// The ROS 2 novice node: serves the policy the arbiter trains.
+    Novice(cli::novice::Args),
+    /// Replays MCAP bags through a gate offline; sweeps and calibrates tau.
+    Replay(cli::replay::Args),
+    /// Trains a model file from the queries in recordings.
+    Train(cli::train::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Arbiter(a) => cli::arbiter::run(a),
+        Command::Novice(a) => cli::novice::run(a),
+        Command::Replay(a) => cli::replay::run(a),
+        Command::Train(a) => cli::train::run(a),
+    }
+}

@@ -1,0 +1,583 @@
+//! Rust mirrors of the project's ROS 2 messages (`msg/`) and of the few standard ones it uses.
+//!
+//! Each struct serialises with serde to the same CDR layout as the `.msg` file it mirrors, field
+//! for field and in order. `RosMessage::FIELDS` lists the `.msg` fields, and the tests below parse
+//! `msg/msg/*.msg` and fail if a file and its struct drift apart. The `.msg` texts themselves are
+//! embedded (`DEFINITION`) so that MCAP schemas are exactly these files.
+//!
+//! No ROS client types appear here: the recorder, the replay tool and the node all share them.
+
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+
+/// A ROS 2 message type: its name, its `.msg` definition and its fields.
+pub trait RosMessage: Serialize + DeserializeOwned + Default + Clone + Send + 'static {
+    /// Interface package, e.g. `bagger_msgs`.
+    const PACKAGE: &'static str;
+    /// Message name, e.g. `Observation`.
+    const NAME: &'static str;
+    /// The `.msg` text.
+    const DEFINITION: &'static str;
+    /// `(ros type, field name)` of every field, in order (constants excluded).
+    const FIELDS: &'static [(&'static str, &'static str)];
+    /// Message types this one refers to, each once, as `package/Name` (no `msg/`), depth first.
+    const DEPENDENCIES: &'static [&'static str];
+
+    /// `package/msg/Name`, the name rosbag2 and MCAP use.
+    fn type_name() -> String {
+        format!("{}/msg/{}", Self::PACKAGE, Self::NAME)
+    }
+}
+
+/// builtin_interfaces/Time.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct Time {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+impl Time {
+    /// Nanoseconds since the epoch (negative seconds are clamped to zero).
+    pub fn as_nanos(&self) -> u64 {
+        (self.sec.max(0) as u64) * 1_000_000_000 + self.nanosec as u64
+    }
+
+    pub fn from_nanos(ns: u64) -> Self {
+        Time {
+            sec: (ns / 1_000_000_000).min(i32::MAX as u64) as i32,
+            nanosec: (ns % 1_000_000_000) as u32,
+        }
+    }
+
+    /// Wall-clock time now.
+    pub fn now() -> Self {
+        let ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0);
+        Self::from_nanos(ns)
+    }
+}
+
+/// std_msgs/Header.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    pub stamp: Time,
+    pub frame_id: String,
+}
+
+impl Header {
+    pub fn now(frame_id: &str) -> Self {
+        Header {
+            stamp: Time::now(),
+            frame_id: frame_id.to_owned(),
+        }
+    }
+}
+
+const HEADER_DEF: &str = "\
+# Standard metadata for higher-level stamped data types.
+builtin_interfaces/Time stamp
+string frame_id
+";
+const TIME_DEF: &str = "\
+int32 sec
+uint32 nanosec
+";
+
+/// The `.msg` text of a dependency named as in `DEPENDENCIES`, for MCAP schemas.
+pub fn dependency_definition(name: &str) -> Option<&'static str> {
+    match name {
+        "std_msgs/Header" => Some(HEADER_DEF),
+        "builtin_interfaces/Time" => Some(TIME_DEF),
+        "std_msgs/MultiArrayLayout" => Some(MULTI_ARRAY_LAYOUT_DEF),
+        "std_msgs/MultiArrayDimension" => Some(MULTI_ARRAY_DIMENSION_DEF),
+        "diagnostic_msgs/DiagnosticStatus" => Some(DIAGNOSTIC_STATUS_DEF),
+        "diagnostic_msgs/KeyValue" => Some(KEY_VALUE_DEF),
+        _ => None,
+    }
+}
+
+const HEADER_DEPS: &[&str] = &["std_msgs/Header", "builtin_interfaces/Time"];
+
+macro_rules! bagger_msg {
+    ($ty:ident, $file:literal, [$(($rt:literal, $f:literal)),* $(,)?]) => {
+        impl RosMessage for $ty {
+            const PACKAGE: &'static str = "bagger_msgs";
+            const NAME: &'static str = stringify!($ty);
+            const DEFINITION: &'static str = include_str!(concat!("../msg/msg/", $file));
+            const FIELDS: &'static [(&'static str, &'static str)] = &[$(($rt, $f)),*];
+            const DEPENDENCIES: &'static [&'static str] = HEADER_DEPS;
+        }
+    };
+}
+
+/// bagger_msgs/Observation: what the robot senses at one control step.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Observation {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    pub data: Vec<f64>,
+}
+bagger_msg!(Observation, "Observation.msg", [
+    ("std_msgs/Header", "header"), ("uint32", "episode"), ("uint32", "step"), ("float64[]", "data"),
+]);
+
+/// bagger_msgs/Command: an action for one control step.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    pub model_version: u64,
+    pub data: Vec<f64>,
+}
+bagger_msg!(Command, "Command.msg", [
+    ("std_msgs/Header", "header"), ("uint32", "episode"), ("uint32", "step"),
+    ("uint64", "model_version"), ("float64[]", "data"),
+]);
+
+/// Who acted, as carried in `Decision::source`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Source {
+    Novice,
+    Expert,
+    Fallback,
+}
+
+impl Source {
+    pub const fn code(self) -> u8 {
+        match self {
+            Source::Novice => Decision::SOURCE_NOVICE,
+            Source::Expert => Decision::SOURCE_EXPERT,
+            Source::Fallback => Decision::SOURCE_FALLBACK,
+        }
+    }
+
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            Decision::SOURCE_NOVICE => Some(Source::Novice),
+            Decision::SOURCE_EXPERT => Some(Source::Expert),
+            Decision::SOURCE_FALLBACK => Some(Source::Fallback),
+            _ => None,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Source::Novice => "NOVICE",
+            Source::Expert => "EXPERT",
+            Source::Fallback => "FALLBACK",
+        }
+    }
+}
+
+/// bagger_msgs/Decision: who acted at one control step, and why.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Decision {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    pub source: u8,
+    pub mu: f64,
+    pub sigma: f64,
+    pub ucb: f64,
+    pub tau: f64,
+    pub reason: String,
+    pub query: bool,
+    pub model_version: u64,
+}
+impl Decision {
+    pub const SOURCE_NOVICE: u8 = 0;
+    pub const SOURCE_EXPERT: u8 = 1;
+    pub const SOURCE_FALLBACK: u8 = 2;
+}
+bagger_msg!(Decision, "Decision.msg", [
+    ("std_msgs/Header", "header"), ("uint32", "episode"), ("uint32", "step"), ("uint8", "source"),
+    ("float64", "mu"), ("float64", "sigma"), ("float64", "ucb"), ("float64", "tau"),
+    ("string", "reason"), ("bool", "query"), ("uint64", "model_version"),
+]);
+
+/// bagger_msgs/EpisodeEvent: an episode starts or ends.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeEvent {
+    pub header: Header,
+    pub kind: u8,
+    pub episode: u32,
+    pub episode_return: f64,
+    pub length: u32,
+}
+impl EpisodeEvent {
+    pub const START: u8 = 0;
+    pub const END: u8 = 1;
+}
+bagger_msg!(EpisodeEvent, "EpisodeEvent.msg", [
+    ("std_msgs/Header", "header"), ("uint8", "kind"), ("uint32", "episode"),
+    ("float64", "episode_return"), ("uint32", "length"),
+]);
+
+/// bagger_msgs/ArbiterStatus: the arbiter's model and data set, latched.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ArbiterStatus {
+    pub header: Header,
+    pub model_version: u64,
+    pub last_episode_processed: i64,
+    pub dataset_size: u64,
+    pub queries_total: u64,
+    pub last_retrain_s: f64,
+    pub gate: String,
+    pub predictor: String,
+    pub recording_ok: bool,
+}
+bagger_msg!(ArbiterStatus, "ArbiterStatus.msg", [
+    ("std_msgs/Header", "header"), ("uint64", "model_version"), ("int64", "last_episode_processed"),
+    ("uint64", "dataset_size"), ("uint64", "queries_total"), ("float64", "last_retrain_s"),
+    ("string", "gate"), ("string", "predictor"), ("bool", "recording_ok"),
+]);
+
+/// bagger_msgs/PolicyUpdate: a trained novice for `bagger novice`, latched.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PolicyUpdate {
+    pub header: Header,
+    pub model_version: u64,
+    pub format: String,
+    pub model: Vec<u8>,
+}
+impl PolicyUpdate {
+    pub const FORMAT_SAFETENSORS_V1: &'static str = "bagger-safetensors-v1";
+}
+bagger_msg!(PolicyUpdate, "PolicyUpdate.msg", [
+    ("std_msgs/Header", "header"), ("uint64", "model_version"), ("string", "format"),
+    ("uint8[]", "model"),
+]);
+
+/// bagger_msgs/QueriedSample: one (state, expert action) pair of the training set D.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct QueriedSample {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    pub model_version: u64,
+    pub observation: Vec<f64>,
+    pub expert_action: Vec<f64>,
+    pub novice_action: Vec<f64>,
+    pub mu: f64,
+    pub sigma: f64,
+}
+bagger_msg!(QueriedSample, "QueriedSample.msg", [
+    ("std_msgs/Header", "header"), ("uint32", "episode"), ("uint32", "step"),
+    ("uint64", "model_version"), ("float64[]", "observation"), ("float64[]", "expert_action"),
+    ("float64[]", "novice_action"), ("float64", "mu"), ("float64", "sigma"),
+]);
+
+// ---- Standard messages other people's robots publish, and /diagnostics ----
+
+const MULTI_ARRAY_DIMENSION_DEF: &str = "\
+string label
+uint32 size
+uint32 stride
+";
+const MULTI_ARRAY_LAYOUT_DEF: &str = "\
+MultiArrayDimension[] dim
+uint32 data_offset
+";
+
+/// std_msgs/MultiArrayDimension.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MultiArrayDimension {
+    pub label: String,
+    pub size: u32,
+    pub stride: u32,
+}
+
+/// std_msgs/MultiArrayLayout.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MultiArrayLayout {
+    pub dim: Vec<MultiArrayDimension>,
+    pub data_offset: u32,
+}
+
+/// std_msgs/Float64MultiArray.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Float64MultiArray {
+    pub layout: MultiArrayLayout,
+    pub data: Vec<f64>,
+}
+impl RosMessage for Float64MultiArray {
+    const PACKAGE: &'static str = "std_msgs";
+    const NAME: &'static str = "Float64MultiArray";
+    const DEFINITION: &'static str = "\
+MultiArrayLayout  layout
+float64[]         data
+";
+    const FIELDS: &'static [(&'static str, &'static str)] = &[
+        ("std_msgs/MultiArrayLayout", "layout"),
+        ("float64[]", "data"),
+    ];
+    const DEPENDENCIES: &'static [&'static str] =
+        &["std_msgs/MultiArrayLayout", "std_msgs/MultiArrayDimension"];
+}
+
+/// sensor_msgs/JointState.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct JointState {
+    pub header: Header,
+    pub name: Vec<String>,
+    pub position: Vec<f64>,
+    pub velocity: Vec<f64>,
+    pub effort: Vec<f64>,
+}
+impl RosMessage for JointState {
+    const PACKAGE: &'static str = "sensor_msgs";
+    const NAME: &'static str = "JointState";
+    const DEFINITION: &'static str = "\
+std_msgs/Header header
+string[] name
+float64[] position
+float64[] velocity
+float64[] effort
+";
+    const FIELDS: &'static [(&'static str, &'static str)] = &[
+        ("std_msgs/Header", "header"),
+        ("string[]", "name"),
+        ("float64[]", "position"),
+        ("float64[]", "velocity"),
+        ("float64[]", "effort"),
+    ];
+    const DEPENDENCIES: &'static [&'static str] = HEADER_DEPS;
+}
+
+const KEY_VALUE_DEF: &str = "\
+string key
+string value
+";
+const DIAGNOSTIC_STATUS_DEF: &str = "\
+byte OK=0
+byte WARN=1
+byte ERROR=2
+byte STALE=3
+byte level
+string name
+string message
+string hardware_id
+KeyValue[] values
+";
+
+/// diagnostic_msgs/KeyValue.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct KeyValue {
+    pub key: String,
+    pub value: String,
+}
+
+/// diagnostic_msgs/DiagnosticStatus.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticStatus {
+    pub level: u8,
+    pub name: String,
+    pub message: String,
+    pub hardware_id: String,
+    pub values: Vec<KeyValue>,
+}
+impl DiagnosticStatus {
+    pub const OK: u8 = 0;
+    pub const WARN: u8 = 1;
+    pub const ERROR: u8 = 2;
+    pub const STALE: u8 = 3;
+}
+
+/// diagnostic_msgs/DiagnosticArray, published on `/diagnostics`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticArray {
+    pub header: Header,
+    pub status: Vec<DiagnosticStatus>,
+}
+impl RosMessage for DiagnosticArray {
+    const PACKAGE: &'static str = "diagnostic_msgs";
+    const NAME: &'static str = "DiagnosticArray";
+    const DEFINITION: &'static str = "\
+std_msgs/Header header
+DiagnosticStatus[] status
+";
+    const FIELDS: &'static [(&'static str, &'static str)] = &[
+        ("std_msgs/Header", "header"),
+        ("diagnostic_msgs/DiagnosticStatus[]", "status"),
+    ];
+    const DEPENDENCIES: &'static [&'static str] = &[
+        "std_msgs/Header",
+        "builtin_interfaces/Time",
+        "diagnostic_msgs/DiagnosticStatus",
+        "diagnostic_msgs/KeyValue",
+    ];
+}
+
+/// Parses the fields of a `.msg` text: `(type, name)` pairs, constants and comments skipped.
+pub fn parse_msg_fields(definition: &str) -> Vec<(String, String)> {
+    definition
+        .lines()
+        .map(|l| l.split('#').next().unwrap_or("").trim())
+        .filter(|l| !l.is_empty())
+        .filter_map(|l| {
+            let mut parts = l.split_whitespace();
+            let ty = parts.next()?;
+            let rest = parts.collect::<Vec<_>>().join(" ");
+            if rest.contains('=') {
+                return None; // a constant (or a default value, which bagger does not use)
+            }
+            Some((ty.to_owned(), rest))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde::de::{MapAccess, Visitor};
+    use std::fmt;
+
+    /// Collects a JSON object's keys in their order, with the kind of each value.
+    struct Keys(Vec<(String, &'static str)>);
+
+    impl<'de> Deserialize<'de> for Keys {
+        fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            struct V;
+            impl<'de> Visitor<'de> for V {
+                type Value = Keys;
+                fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                    f.write_str("an object")
+                }
+                fn visit_map<A: MapAccess<'de>>(self, mut m: A) -> Result<Keys, A::Error> {
+                    let mut out = Vec::new();
+                    while let Some(k) = m.next_key::<String>()? {
+                        let v: serde_json::Value = m.next_value()?;
+                        let kind = match v {
+                            serde_json::Value::Bool(_) => "bool",
+                            serde_json::Value::Number(_) => "number",
+                            serde_json::Value::String(_) => "string",
+                            serde_json::Value::Array(_) => "array",
+                            serde_json::Value::Object(_) => "object",
+                            serde_json::Value::Null => "null",
+                        };
+                        out.push((k, kind));
+                    }
+                    Ok(Keys(out))
+                }
+            }
+            d.deserialize_map(V)
+        }
+    }
+
+    fn json_kind(ros_type: &str) -> &'static str {
+        if ros_type.ends_with(']') {
+            return "array";
+        }
+        match ros_type {
+            "bool" => "bool",
+            "string" => "string",
+            "int8" | "uint8" | "byte" | "int16" | "uint16" | "int32" | "uint32" | "int64"
+            | "uint64" | "float32" | "float64" => "number",
+            _ => "object",
+        }
+    }
+
+    fn check<M: RosMessage>() {
+        // 1. The .msg text and FIELDS agree.
+        let parsed = parse_msg_fields(M::DEFINITION);
+        let declared: Vec<(String, String)> = M::FIELDS
+            .iter()
+            .map(|(t, n)| {
+                // Types inside the same package may be written without the package prefix.
+                let t = t.strip_prefix(&format!("{}/", M::PACKAGE)).unwrap_or(t);
+                (t.to_owned(), n.to_string())
+            })
+            .collect();
+        let parsed_norm: Vec<(String, String)> = parsed
+            .into_iter()
+            .map(|(t, n)| {
+                let t = t.strip_prefix(&format!("{}/", M::PACKAGE)).unwrap_or(&t).to_owned();
+                (t, n)
+            })
+            .collect();
+        assert_eq!(parsed_norm, declared, "{}: .msg and FIELDS differ", M::type_name());
+        // 2. The struct serialises the same fields, in the same order, of matching kinds.
+        let json = serde_json::to_string(&M::default()).expect("serialise default");
+        let keys: Keys = serde_json::from_str(&json).expect("object");
+        let from_struct: Vec<(String, &str)> = keys.0;
+        let expected: Vec<(String, &str)> =
+            M::FIELDS.iter().map(|(t, n)| (n.to_string(), json_kind(t))).collect();
+        assert_eq!(from_struct, expected, "{}: struct and .msg differ", M::type_name());
+        // 3. Every dependency has a definition.
+        for d in M::DEPENDENCIES {
+            assert!(dependency_definition(d).is_some(), "no definition for {d}");
+        }
+    }
+
+    #[test]
+    fn structs_mirror_msg_files() {
+        check::<Observation>();
+        check::<Command>();
+        check::<Decision>();
+        check::<EpisodeEvent>();
+        check::<ArbiterStatus>();
+        check::<PolicyUpdate>();
+        check::<QueriedSample>();
+        check::<Float64MultiArray>();
+        check::<JointState>();
+        check::<DiagnosticArray>();
+    }
+
+    #[test]
+    fn every_msg_file_has_a_struct() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/msg/msg");
+        let mut names: Vec<String> = std::fs::read_dir(dir)
+            .expect("msg/msg")
+            .filter_map(|e| e.ok())
+            .filter_map(|e| e.file_name().to_str().map(str::to_owned))
+            .filter(|n| n.ends_with(".msg"))
+            .map(|n| n.trim_end_matches(".msg").to_owned())
+            .collect();
+        names.sort();
+        let mut known = vec![
+            Observation::NAME,
+            Command::NAME,
+            Decision::NAME,
+            EpisodeEvent::NAME,
+            ArbiterStatus::NAME,
+            PolicyUpdate::NAME,
+            QueriedSample::NAME,
+        ];
+        known.sort();
+        assert_eq!(names, known);
+        // And the CMakeLists lists each of them.
+        let cmake = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/msg/CMakeLists.txt"))
+            .expect("CMakeLists.txt");
+        for n in &names {
+            assert!(cmake.contains(&format!("\"msg/{n}.msg\"")), "{n} missing from CMakeLists");
+        }
+    }
+
+    #[test]
+    fn cdr_round_trip_and_layout() {
+        let d = Decision {
+            header: Header { stamp: Time { sec: 3, nanosec: 7 }, frame_id: "f".into() },
+            episode: 2,
+            step: 9,
+            source: Decision::SOURCE_EXPERT,
+            mu: 0.5,
+            sigma: 0.25,
+            ucb: 1.0,
+            tau: 0.15,
+            reason: "ucb_above_tau".into(),
+            query: true,
+            model_version: 4,
+        };
+        let bytes = cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&d).expect("encode");
+        // sec (4) nanosec (4) frame_id len (4) "f\0" (2) pad (2) episode (4) step (4)
+        assert_eq!(&bytes[0..4], &3i32.to_le_bytes());
+        assert_eq!(&bytes[8..12], &2u32.to_le_bytes());
+        assert_eq!(&bytes[12..14], b"f\0");
+        assert_eq!(&bytes[16..20], &2u32.to_le_bytes());
+        let (back, _) = cdr_encoding::from_bytes::<Decision, byteorder::LittleEndian>(&bytes).expect("decode");
+        assert_eq!(back, d);
+    }
+}

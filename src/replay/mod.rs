@@ -1,0 +1,1 @@
+//! Offline replay of MCAP bags through a gate; tau calibration.

@@ -1,0 +1,1 @@
+//! The ROS 2 layer: node wiring, names and remapping, parameters, diagnostics.
