@@ -1,1 +1,11 @@
-//! Offline replay of MCAP bags through a gate; tau calibration.
+//! Offline replay of MCAP bags through a gate; tau sweeps and split-conformal calibration.
+//!
+//! - [`bag`]: reading ROS 2 MCAP bags (the arbiter's recordings and other tools' bags) into steps.
+//! - [`calibrate`]: split-conformal `k` for a target miss rate.
+//! - [`sweep`]: query rate and miss rate against tau.
+//! - [`plot`]: PNG line plots with no system dependencies.
+
+pub mod bag;
+pub mod calibrate;
+pub mod plot;
+pub mod sweep;
