@@ -52,6 +52,8 @@ pub enum BagError {
         #[source]
         source: std::io::Error,
     },
+    #[error("{path}: a directory with no .mcap files")]
+    NoFiles { path: String },
     #[error("{path}: empty file (0 bytes)")]
     EmptyFile { path: String },
     #[error("{path}: not an MCAP file (no MCAP magic at the start)")]
@@ -392,7 +394,69 @@ fn topic_match(topic: &str, want: &str) -> u8 {
     }
 }
 
-/// Reads one bag. `index` numbers episodes of bags whose observations carry none.
+/// The MCAP files of a bag argument: the file itself, or for a directory (rosbag2's layout,
+/// `<name>_<i>.mcap` and `metadata.yaml`) its `.mcap` files in name order.
+pub fn bag_files(path: &Path) -> Result<Vec<std::path::PathBuf>, BagError> {
+    let p = path.display().to_string();
+    let meta = std::fs::metadata(path).map_err(|source| BagError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    if !meta.is_dir() {
+        return Ok(vec![path.to_owned()]);
+    }
+    let rd = std::fs::read_dir(path).map_err(|source| BagError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    let mut files: Vec<std::path::PathBuf> = rd
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|f| f.extension().is_some_and(|x| x == "mcap") && f.is_file())
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(BagError::NoFiles { path: p });
+    }
+    Ok(files)
+}
+
+/// Reads a bag argument: one MCAP file, or a rosbag2 directory whose files are read in order and
+/// merged into one bag (its split files continue one another).
+pub fn read_bag_path(path: &Path, opts: &BagOptions) -> Result<BagContents, BagError> {
+    let files = bag_files(path)?;
+    let mut merged: Option<BagContents> = None;
+    for f in &files {
+        let b = read_bag(f, opts)?;
+        merged = Some(match merged {
+            None => b,
+            Some(mut m) => {
+                m.observations.extend(b.observations);
+                m.novice.extend(b.novice);
+                m.expert.extend(b.expert);
+                m.queries.extend(b.queries);
+                m.decisions.extend(b.decisions);
+                m.messages += b.messages;
+                m.truncated |= b.truncated;
+                m.warnings.extend(b.warnings);
+                m.topics.extend(b.topics);
+                m.topics.sort();
+                m.topics.dedup();
+                m.observation_topic = m.observation_topic.or(b.observation_topic);
+                m.novice_topic = m.novice_topic.or(b.novice_topic);
+                m.expert_topic = m.expert_topic.or(b.expert_topic);
+                m
+            }
+        });
+    }
+    let mut m = merged.ok_or_else(|| BagError::NoFiles {
+        path: path.display().to_string(),
+    })?;
+    m.path = path.display().to_string();
+    Ok(m)
+}
+
+/// Reads one MCAP file.
 pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagContents, BagError> {
     let p = path.display().to_string();
     let buf = std::fs::read(path).map_err(|source| BagError::Io {
