@@ -1,1 +1,30 @@
 //! The algorithm core (BAgger): no ROS types in here.
+//!
+//! - [`rng`]: seeded randomness; [`rng::step_key`] keys every per-step random draw.
+//! - [`dataset`]: the aggregated data set D (append-only).
+//! - [`nn`]: the MLP (ReLU, dropout, Adam, L2, early stopping, standardisation).
+//! - [`policy`]: the novice.
+//! - [`predictor`]: error predictors psi (MC dropout, exact / sparse GP, ensemble).
+//! - [`safety`]: SafeDAgger's classifier.
+//! - [`gate`]: BAgger, DAgger, SafeDAgger, expert-only, novice-only.
+//! - [`learner`]: retraining between episodes.
+//! - [`model`]: versioned models and their safetensors files.
+
+pub mod dataset;
+pub mod gate;
+pub mod learner;
+pub mod model;
+pub mod nn;
+pub mod policy;
+pub mod predictor;
+pub mod rng;
+pub mod safety;
+pub mod tensors;
+
+pub use dataset::{DataError, Dataset};
+pub use gate::{build_gate, Actor, Gate, GateConfig, GateDecision, GateKind, Reason, StepInput};
+pub use learner::{LearnError, Learner, LearnerConfig, TrainReport};
+pub use model::{Model, ModelError};
+pub use policy::NovicePolicy;
+pub use predictor::{ErrorEstimate, ErrorPredictor, Predictor, PredictorConfig};
+pub use safety::SafetyClassifier;

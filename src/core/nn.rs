@@ -1,0 +1,1074 @@
+//! A small multilayer perceptron on nalgebra: ReLU hidden layers, linear output, inverted
+//! dropout after every hidden layer, Adam, L2 weight decay, minibatches, a validation split with
+//! early stopping, and input / output standardisation stored with the weights.
+//!
+//! Layout: a batch is a matrix with one sample per column (`features x batch`), weights are
+//! `out x in`. Training is single-threaded and seeded, so it is bit-for-bit reproducible.
+
+use nalgebra::{DMatrix, DVector, Dyn, MatrixView};
+use serde::{Deserialize, Serialize};
+
+use super::rng::{self, CoreRng};
+
+/// Errors of network construction and training.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum NnError {
+    #[error("invalid network spec: {0}")]
+    Spec(String),
+    #[error("invalid training config: {0}")]
+    Config(String),
+    #[error("data shape mismatch: {0}")]
+    Shape(String),
+    #[error("no training data")]
+    Empty,
+    #[error("non-finite value in training data")]
+    NonFinite,
+    #[error("training diverged (non-finite loss)")]
+    Diverged,
+}
+
+/// Architecture of an [`Mlp`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MlpSpec {
+    pub input: usize,
+    pub hidden: Vec<usize>,
+    pub output: usize,
+    /// Dropout probability after each hidden layer (0 disables it).
+    pub dropout: f64,
+}
+
+impl MlpSpec {
+    pub fn new(input: usize, hidden: &[usize], output: usize, dropout: f64) -> Self {
+        MlpSpec {
+            input,
+            hidden: hidden.to_vec(),
+            output,
+            dropout,
+        }
+    }
+
+    /// Layer widths from input to output.
+    pub fn widths(&self) -> Vec<usize> {
+        let mut w = Vec::with_capacity(self.hidden.len() + 2);
+        w.push(self.input);
+        w.extend_from_slice(&self.hidden);
+        w.push(self.output);
+        w
+    }
+
+    pub fn check(&self) -> Result<(), NnError> {
+        if self.input == 0 || self.output == 0 || self.hidden.contains(&0) {
+            return Err(NnError::Spec(format!("zero width in {:?}", self.widths())));
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return Err(NnError::Spec(format!(
+                "dropout {} not in [0, 1)",
+                self.dropout
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The training loss.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Loss {
+    /// Mean squared error on standardised targets.
+    Mse,
+    /// Binary cross-entropy on the logit (one output, targets 0 / 1, no output scaling).
+    Logistic,
+}
+
+/// Training hyperparameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainConfig {
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    /// Coefficient of `sum ||W||^2` added to the loss (weights, not biases).
+    pub l2: f64,
+    /// Fraction of samples held out for early stopping (none if that leaves < 1 sample).
+    pub val_fraction: f64,
+    /// Stop after this many epochs without a better validation loss (0: never stop early).
+    pub patience: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            epochs: 100,
+            batch_size: 64,
+            learning_rate: 3e-3,
+            l2: 1e-4,
+            val_fraction: 0.1,
+            patience: 10,
+        }
+    }
+}
+
+impl TrainConfig {
+    pub fn check(&self) -> Result<(), NnError> {
+        if self.epochs == 0 || self.batch_size == 0 {
+            return Err(NnError::Config(
+                "epochs and batch_size must be positive".into(),
+            ));
+        }
+        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
+            return Err(NnError::Config(format!(
+                "learning_rate {}",
+                self.learning_rate
+            )));
+        }
+        if !(self.l2 >= 0.0 && self.l2.is_finite()) {
+            return Err(NnError::Config(format!("l2 {}", self.l2)));
+        }
+        if !(0.0..1.0).contains(&self.val_fraction) {
+            return Err(NnError::Config(format!(
+                "val_fraction {}",
+                self.val_fraction
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// What [`Mlp::fit`] did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FitReport {
+    pub epochs_run: usize,
+    pub best_epoch: usize,
+    /// Mean training loss (data term, standardised units) of the last epoch.
+    pub train_loss: f64,
+    /// Best validation loss (data term, standardised units); NaN without a validation split.
+    pub val_loss: f64,
+    /// Indices (into the data given to `fit`) of the validation samples.
+    pub val_indices: Vec<usize>,
+}
+
+/// Per-feature affine standardisation `(x - mean) / scale`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Standardizer {
+    pub mean: Vec<f64>,
+    pub scale: Vec<f64>,
+}
+
+impl Standardizer {
+    pub fn identity(dim: usize) -> Self {
+        Standardizer {
+            mean: vec![0.0; dim],
+            scale: vec![1.0; dim],
+        }
+    }
+
+    /// Mean and (population) std of each row of `x` (features x samples); a std below 1e-12
+    /// becomes 1.
+    pub fn fit(x: &DMatrix<f64>) -> Self {
+        let n = x.ncols().max(1) as f64;
+        let mut mean = vec![0.0; x.nrows()];
+        let mut scale = vec![0.0; x.nrows()];
+        for c in x.column_iter() {
+            for (m, v) in mean.iter_mut().zip(c.iter()) {
+                *m += v;
+            }
+        }
+        mean.iter_mut().for_each(|m| *m /= n);
+        for c in x.column_iter() {
+            for ((s, v), m) in scale.iter_mut().zip(c.iter()).zip(&mean) {
+                *s += (v - m) * (v - m);
+            }
+        }
+        for s in scale.iter_mut() {
+            *s = (*s / n).sqrt();
+            if s.is_nan() || *s <= 1e-12 {
+                *s = 1.0;
+            }
+        }
+        Standardizer { mean, scale }
+    }
+
+    pub fn dim(&self) -> usize {
+        self.mean.len()
+    }
+
+    #[inline]
+    pub fn apply(&self, x: &[f64], out: &mut [f64]) {
+        for i in 0..self.mean.len() {
+            out[i] = (x[i] - self.mean[i]) / self.scale[i];
+        }
+    }
+
+    #[inline]
+    pub fn invert(&self, z: &[f64], out: &mut [f64]) {
+        for i in 0..self.mean.len() {
+            out[i] = z[i] * self.scale[i] + self.mean[i];
+        }
+    }
+
+    /// Standardises every column of `x`.
+    pub fn apply_matrix(&self, x: &DMatrix<f64>) -> DMatrix<f64> {
+        let mut out = x.clone();
+        for mut c in out.column_iter_mut() {
+            for i in 0..self.mean.len() {
+                c[i] = (c[i] - self.mean[i]) / self.scale[i];
+            }
+        }
+        out
+    }
+
+    fn check(&self, dim: usize) -> Result<(), NnError> {
+        if self.mean.len() != dim || self.scale.len() != dim {
+            return Err(NnError::Shape(format!(
+                "standardiser of dim {} for {dim}",
+                self.mean.len()
+            )));
+        }
+        if !self.mean.iter().chain(&self.scale).all(|v| v.is_finite())
+            || self.scale.iter().any(|s| *s <= 0.0)
+        {
+            return Err(NnError::Spec(
+                "standardiser has non-finite or non-positive values".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Gradients of the loss with respect to each layer's weights and biases.
+#[derive(Debug, Clone)]
+pub struct Grads {
+    pub weights: Vec<DMatrix<f64>>,
+    pub biases: Vec<DVector<f64>>,
+}
+
+/// A transposed view of a column-major matrix (no copy).
+pub(crate) fn tview(a: &DMatrix<f64>) -> MatrixView<'_, f64, Dyn, Dyn, Dyn, Dyn> {
+    MatrixView::from_slice_with_strides_generic(
+        a.as_slice(),
+        Dyn(a.ncols()),
+        Dyn(a.nrows()),
+        Dyn(a.nrows()),
+        Dyn(1),
+    )
+}
+
+/// A multilayer perceptron with its standardisation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mlp {
+    spec: MlpSpec,
+    loss: Loss,
+    weights: Vec<DMatrix<f64>>,
+    biases: Vec<DVector<f64>>,
+    x_norm: Standardizer,
+    y_norm: Standardizer,
+}
+
+struct Workspace {
+    batch: usize,
+    /// Layer inputs: a[0] is the standardised input, a[l] the (masked) activation of layer l-1.
+    a: Vec<DMatrix<f64>>,
+    /// Pre-activations of every layer.
+    z: Vec<DMatrix<f64>>,
+    /// Dropout masks (0 or 1/(1-p)) of the hidden layers.
+    mask: Vec<DMatrix<f64>>,
+    delta: Vec<DMatrix<f64>>,
+}
+
+impl Workspace {
+    fn new(widths: &[usize], batch: usize) -> Self {
+        let l = widths.len() - 1;
+        Workspace {
+            batch,
+            a: (0..l).map(|i| DMatrix::zeros(widths[i], batch)).collect(),
+            z: (0..l)
+                .map(|i| DMatrix::zeros(widths[i + 1], batch))
+                .collect(),
+            mask: (0..l.saturating_sub(1))
+                .map(|i| DMatrix::zeros(widths[i + 1], batch))
+                .collect(),
+            delta: (0..l)
+                .map(|i| DMatrix::zeros(widths[i + 1], batch))
+                .collect(),
+        }
+    }
+}
+
+struct Adam {
+    t: i32,
+    mw: Vec<DMatrix<f64>>,
+    vw: Vec<DMatrix<f64>>,
+    mb: Vec<DVector<f64>>,
+    vb: Vec<DVector<f64>>,
+}
+
+const BETA1: f64 = 0.9;
+const BETA2: f64 = 0.999;
+const ADAM_EPS: f64 = 1e-8;
+
+fn adam_update(p: &mut [f64], g: &[f64], m: &mut [f64], v: &mut [f64], lr: f64, c1: f64, c2: f64) {
+    for i in 0..p.len() {
+        m[i] = BETA1 * m[i] + (1.0 - BETA1) * g[i];
+        v[i] = BETA2 * v[i] + (1.0 - BETA2) * g[i] * g[i];
+        let mhat = m[i] / c1;
+        let vhat = v[i] / c2;
+        p[i] -= lr * mhat / (vhat.sqrt() + ADAM_EPS);
+    }
+}
+
+impl Mlp {
+    /// A freshly initialised network (He-normal weights, zero biases) with identity
+    /// standardisation.
+    pub fn new(spec: MlpSpec, loss: Loss, seed: u64) -> Result<Self, NnError> {
+        spec.check()?;
+        if loss == Loss::Logistic && spec.output != 1 {
+            return Err(NnError::Spec(
+                "logistic loss needs exactly one output".into(),
+            ));
+        }
+        let widths = spec.widths();
+        let mut r = rng::rng_from_key(rng::derive(seed, 0x1417));
+        let mut weights = Vec::new();
+        let mut biases = Vec::new();
+        for l in 0..widths.len() - 1 {
+            let std = (2.0 / widths[l] as f64).sqrt();
+            weights.push(DMatrix::from_fn(widths[l + 1], widths[l], |_, _| {
+                std * rng::normal(&mut r)
+            }));
+            biases.push(DVector::zeros(widths[l + 1]));
+        }
+        Ok(Mlp {
+            x_norm: Standardizer::identity(spec.input),
+            y_norm: Standardizer::identity(spec.output),
+            spec,
+            loss,
+            weights,
+            biases,
+        })
+    }
+
+    /// Rebuilds a network from stored parts (checks every shape and value).
+    pub fn from_parts(
+        spec: MlpSpec,
+        loss: Loss,
+        weights: Vec<DMatrix<f64>>,
+        biases: Vec<DVector<f64>>,
+        x_norm: Standardizer,
+        y_norm: Standardizer,
+    ) -> Result<Self, NnError> {
+        spec.check()?;
+        let widths = spec.widths();
+        if weights.len() != widths.len() - 1 || biases.len() != weights.len() {
+            return Err(NnError::Shape(format!(
+                "{} layers for widths {widths:?}",
+                weights.len()
+            )));
+        }
+        for l in 0..weights.len() {
+            if weights[l].shape() != (widths[l + 1], widths[l]) || biases[l].len() != widths[l + 1]
+            {
+                return Err(NnError::Shape(format!(
+                    "layer {l} shape {:?}",
+                    weights[l].shape()
+                )));
+            }
+            if !weights[l]
+                .iter()
+                .chain(biases[l].iter())
+                .all(|v| v.is_finite())
+            {
+                return Err(NnError::NonFinite);
+            }
+        }
+        x_norm.check(spec.input)?;
+        y_norm.check(spec.output)?;
+        Ok(Mlp {
+            spec,
+            loss,
+            weights,
+            biases,
+            x_norm,
+            y_norm,
+        })
+    }
+
+    pub fn spec(&self) -> &MlpSpec {
+        &self.spec
+    }
+    pub fn loss(&self) -> Loss {
+        self.loss
+    }
+    pub fn weights(&self) -> &[DMatrix<f64>] {
+        &self.weights
+    }
+    pub fn biases(&self) -> &[DVector<f64>] {
+        &self.biases
+    }
+    pub fn x_norm(&self) -> &Standardizer {
+        &self.x_norm
+    }
+    pub fn y_norm(&self) -> &Standardizer {
+        &self.y_norm
+    }
+    pub fn input_dim(&self) -> usize {
+        self.spec.input
+    }
+    pub fn output_dim(&self) -> usize {
+        self.spec.output
+    }
+    pub fn num_layers(&self) -> usize {
+        self.weights.len()
+    }
+    /// Number of trainable parameters.
+    pub fn num_params(&self) -> usize {
+        self.weights.iter().map(|w| w.len()).sum::<usize>()
+            + self.biases.iter().map(|b| b.len()).sum::<usize>()
+    }
+
+    /// Deterministic forward pass (dropout off) of one sample, in data units. For a logistic
+    /// network the output is the logit.
+    pub fn forward(&self, x: &[f64]) -> Vec<f64> {
+        let xs = DMatrix::from_column_slice(self.spec.input, 1, x);
+        let y = self.predict_batch(&xs);
+        y.as_slice().to_vec()
+    }
+
+    /// Deterministic forward pass of a batch (`input x n`), in data units (`output x n`).
+    pub fn predict_batch(&self, x: &DMatrix<f64>) -> DMatrix<f64> {
+        let mut z = self.predict_std(&self.x_norm.apply_matrix(x));
+        if self.loss == Loss::Mse {
+            for mut c in z.column_iter_mut() {
+                for i in 0..self.spec.output {
+                    c[i] = c[i] * self.y_norm.scale[i] + self.y_norm.mean[i];
+                }
+            }
+        }
+        z
+    }
+
+    /// Forward pass in standardised units, dropout off.
+    pub fn predict_std(&self, xs: &DMatrix<f64>) -> DMatrix<f64> {
+        let n = xs.ncols();
+        let mut a = xs.clone();
+        let last = self.weights.len() - 1;
+        for l in 0..=last {
+            let mut z = DMatrix::zeros(self.weights[l].nrows(), n);
+            z.gemm(1.0, &self.weights[l], &a, 0.0);
+            for mut c in z.column_iter_mut() {
+                c += &self.biases[l];
+            }
+            if l < last {
+                z.apply(|v| *v = v.max(0.0));
+            }
+            a = z;
+        }
+        a
+    }
+
+    /// The data term of the loss for standardised outputs `out` and targets `y`, and (if
+    /// `grad` is given) its gradient with respect to `out`.
+    fn data_loss(
+        &self,
+        out: &DMatrix<f64>,
+        y: &DMatrix<f64>,
+        grad: Option<&mut DMatrix<f64>>,
+    ) -> f64 {
+        let b = out.ncols() as f64;
+        match self.loss {
+            Loss::Mse => {
+                let denom = b * out.nrows() as f64;
+                let mut s = 0.0;
+                match grad {
+                    Some(g) => {
+                        for ((gi, o), t) in g.iter_mut().zip(out.iter()).zip(y.iter()) {
+                            let d = o - t;
+                            s += d * d;
+                            *gi = 2.0 * d / denom;
+                        }
+                    }
+                    None => {
+                        for (o, t) in out.iter().zip(y.iter()) {
+                            s += (o - t) * (o - t);
+                        }
+                    }
+                }
+                s / denom
+            }
+            Loss::Logistic => {
+                let mut s = 0.0;
+                let mut g = grad;
+                for (i, (z, t)) in out.iter().zip(y.iter()).enumerate() {
+                    // softplus(z) - t z, stable
+                    let sp = if *z > 0.0 {
+                        z + (-z).exp().ln_1p()
+                    } else {
+                        z.exp().ln_1p()
+                    };
+                    s += sp - t * z;
+                    if let Some(g) = g.as_deref_mut() {
+                        g[i] = (sigmoid(*z) - t) / b;
+                    }
+                }
+                s / b
+            }
+        }
+    }
+
+    fn l2_term(&self, l2: f64) -> f64 {
+        l2 * self.weights.iter().map(|w| w.norm_squared()).sum::<f64>()
+    }
+
+    /// Forward pass with the given dropout masks into `ws` (standardised input `xs`).
+    fn forward_ws(&self, xs: &DMatrix<f64>, ws: &mut Workspace, use_masks: bool) {
+        let last = self.weights.len() - 1;
+        ws.a[0].copy_from(xs);
+        for l in 0..=last {
+            let (a_in, rest) = ws.a.split_at_mut(l + 1);
+            let z = &mut ws.z[l];
+            z.gemm(1.0, &self.weights[l], &a_in[l], 0.0);
+            for mut c in z.column_iter_mut() {
+                c += &self.biases[l];
+            }
+            if l < last {
+                let a_next = &mut rest[0];
+                if use_masks {
+                    let m = &ws.mask[l];
+                    for ((an, zv), mv) in a_next.iter_mut().zip(z.iter()).zip(m.iter()) {
+                        *an = zv.max(0.0) * mv;
+                    }
+                } else {
+                    for (an, zv) in a_next.iter_mut().zip(z.iter()) {
+                        *an = zv.max(0.0);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Backward pass after [`Self::forward_ws`]; `ws.delta[last]` must hold dLoss/dOut.
+    fn backward_ws(&self, ws: &mut Workspace, use_masks: bool, l2: f64, g: &mut Grads) {
+        let last = self.weights.len() - 1;
+        for l in (0..=last).rev() {
+            g.weights[l].gemm(1.0, &ws.delta[l], &tview(&ws.a[l]), 0.0);
+            if l2 > 0.0 {
+                g.weights[l].zip_apply(&self.weights[l], |gw, w| *gw += 2.0 * l2 * w);
+            }
+            let gb = &mut g.biases[l];
+            gb.fill(0.0);
+            for c in ws.delta[l].column_iter() {
+                *gb += c;
+            }
+            if l > 0 {
+                let (lo, hi) = ws.delta.split_at_mut(l);
+                let dprev = &mut lo[l - 1];
+                dprev.gemm_tr(1.0, &self.weights[l], &hi[0], 0.0);
+                let z = &ws.z[l - 1];
+                if use_masks {
+                    let m = &ws.mask[l - 1];
+                    for ((d, zv), mv) in dprev.iter_mut().zip(z.iter()).zip(m.iter()) {
+                        *d = if *zv > 0.0 { *d * mv } else { 0.0 };
+                    }
+                } else {
+                    for (d, zv) in dprev.iter_mut().zip(z.iter()) {
+                        if *zv <= 0.0 {
+                            *d = 0.0;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn zero_grads(&self) -> Grads {
+        Grads {
+            weights: self
+                .weights
+                .iter()
+                .map(|w| DMatrix::zeros(w.nrows(), w.ncols()))
+                .collect(),
+            biases: self
+                .biases
+                .iter()
+                .map(|b| DVector::zeros(b.len()))
+                .collect(),
+        }
+    }
+
+    /// Loss (data term + `l2 * sum ||W||^2`) and its gradient on standardised inputs `xs` and
+    /// targets `ys`, with optional fixed dropout masks (one per hidden layer, `width x n`, values
+    /// 0 or 1/(1-p)). Exposed for gradient checks.
+    pub fn loss_and_grad(
+        &self,
+        xs: &DMatrix<f64>,
+        ys: &DMatrix<f64>,
+        masks: Option<&[DMatrix<f64>]>,
+        l2: f64,
+    ) -> (f64, Grads) {
+        let widths = self.spec.widths();
+        let mut ws = Workspace::new(&widths, xs.ncols());
+        if let Some(m) = masks {
+            for (dst, src) in ws.mask.iter_mut().zip(m) {
+                dst.copy_from(src);
+            }
+        }
+        self.forward_ws(xs, &mut ws, masks.is_some());
+        let last = self.weights.len() - 1;
+        let mut dout = DMatrix::zeros(self.spec.output, xs.ncols());
+        let loss = self.data_loss(&ws.z[last], ys, Some(&mut dout)) + self.l2_term(l2);
+        ws.delta[last] = dout;
+        let mut g = self.zero_grads();
+        self.backward_ws(&mut ws, masks.is_some(), l2, &mut g);
+        (loss, g)
+    }
+
+    /// Loss only (see [`Self::loss_and_grad`]).
+    pub fn loss_value(
+        &self,
+        xs: &DMatrix<f64>,
+        ys: &DMatrix<f64>,
+        masks: Option<&[DMatrix<f64>]>,
+        l2: f64,
+    ) -> f64 {
+        self.loss_and_grad(xs, ys, masks, l2).0
+    }
+
+    /// Mutable access to the parameters (for gradient checks and tests).
+    pub fn params_mut(&mut self) -> (&mut [DMatrix<f64>], &mut [DVector<f64>]) {
+        (&mut self.weights, &mut self.biases)
+    }
+
+    /// Fits the standardisers on `x` (`input x n`) and `y` (`output x n`), then trains from the
+    /// current weights with Adam on minibatches, keeping the weights of the best validation
+    /// epoch. Deterministic given `seed`.
+    pub fn fit(
+        &mut self,
+        x: &DMatrix<f64>,
+        y: &DMatrix<f64>,
+        cfg: &TrainConfig,
+        seed: u64,
+    ) -> Result<FitReport, NnError> {
+        cfg.check()?;
+        let n = x.ncols();
+        if n == 0 {
+            return Err(NnError::Empty);
+        }
+        if x.nrows() != self.spec.input || y.nrows() != self.spec.output || y.ncols() != n {
+            return Err(NnError::Shape(format!(
+                "x {:?}, y {:?} for a {:?} network",
+                x.shape(),
+                y.shape(),
+                self.spec.widths()
+            )));
+        }
+        if !x.iter().chain(y.iter()).all(|v| v.is_finite()) {
+            return Err(NnError::NonFinite);
+        }
+        let mut r: CoreRng = rng::rng_from_key(rng::derive(seed, 0xF17));
+        let mut order: Vec<usize> = (0..n).collect();
+        rng::shuffle(&mut r, &mut order);
+        let n_val = (n as f64 * cfg.val_fraction).floor() as usize;
+        let n_val = if n - n_val < 1 { 0 } else { n_val };
+        let (val_idx, train_idx) = order.split_at(n_val);
+        let mut train_idx = train_idx.to_vec();
+        let val_idx = val_idx.to_vec();
+
+        let xtr = x.select_columns(train_idx.iter());
+        self.x_norm = Standardizer::fit(&xtr);
+        self.y_norm = match self.loss {
+            Loss::Mse => Standardizer::fit(&y.select_columns(train_idx.iter())),
+            Loss::Logistic => Standardizer::identity(1),
+        };
+        let xs = self.x_norm.apply_matrix(x);
+        let ys = match self.loss {
+            Loss::Mse => self.y_norm.apply_matrix(y),
+            Loss::Logistic => y.clone(),
+        };
+        let (xval, yval) = (
+            xs.select_columns(val_idx.iter()),
+            ys.select_columns(val_idx.iter()),
+        );
+
+        let widths = self.spec.widths();
+        let bs = cfg.batch_size.min(train_idx.len());
+        let mut ws_full = Workspace::new(&widths, bs);
+        let mut ws_tail: Option<Workspace> = None;
+        let mut g = self.zero_grads();
+        let mut adam = Adam {
+            t: 0,
+            mw: g.weights.clone(),
+            vw: g.weights.clone(),
+            mb: g.biases.clone(),
+            vb: g.biases.clone(),
+        };
+        let keep = 1.0 - self.spec.dropout;
+        let use_masks = self.spec.dropout > 0.0;
+        let keep_thr = (keep * 4_294_967_296.0) as u64;
+        let last = self.weights.len() - 1;
+        let mut best = (
+            f64::INFINITY,
+            0usize,
+            self.weights.clone(),
+            self.biases.clone(),
+        );
+        let mut epochs_run = 0;
+        let mut train_loss = f64::NAN;
+        let mut xb_full = DMatrix::zeros(self.spec.input, bs);
+        let mut yb_full = DMatrix::zeros(self.spec.output, bs);
+        for epoch in 0..cfg.epochs {
+            epochs_run = epoch + 1;
+            rng::shuffle(&mut r, &mut train_idx);
+            let mut sum_loss = 0.0;
+            for chunk in train_idx.chunks(bs) {
+                let b = chunk.len();
+                let ws = if b == bs {
+                    &mut ws_full
+                } else {
+                    ws_tail = match ws_tail.take() {
+                        Some(w) if w.batch == b => Some(w),
+                        _ => Some(Workspace::new(&widths, b)),
+                    };
+                    ws_tail.as_mut().ok_or(NnError::Empty)?
+                };
+                let (xb, yb) = if b == bs {
+                    (&mut xb_full, &mut yb_full)
+                } else {
+                    // rare: the tail batch allocates its own buffers
+                    xb_full = DMatrix::zeros(self.spec.input, b);
+                    yb_full = DMatrix::zeros(self.spec.output, b);
+                    (&mut xb_full, &mut yb_full)
+                };
+                for (j, &i) in chunk.iter().enumerate() {
+                    xb.set_column(j, &xs.column(i));
+                    yb.set_column(j, &ys.column(i));
+                }
+                if use_masks {
+                    for m in ws.mask.iter_mut() {
+                        let s = m.as_mut_slice();
+                        let mut k = 0;
+                        while k < s.len() {
+                            let bits = rng::bits(&mut r);
+                            s[k] = if (bits & 0xFFFF_FFFF) < keep_thr {
+                                1.0 / keep
+                            } else {
+                                0.0
+                            };
+                            if k + 1 < s.len() {
+                                s[k + 1] = if (bits >> 32) < keep_thr {
+                                    1.0 / keep
+                                } else {
+                                    0.0
+                                };
+                            }
+                            k += 2;
+                        }
+                    }
+                }
+                self.forward_ws(xb, ws, use_masks);
+                let (zs, ds) = (&ws.z[last], &mut ws.delta[last]);
+                let l = self.data_loss(zs, yb, Some(ds));
+                if !l.is_finite() {
+                    return Err(NnError::Diverged);
+                }
+                sum_loss += l * b as f64;
+                self.backward_ws(ws, use_masks, cfg.l2, &mut g);
+                adam.t += 1;
+                let c1 = 1.0 - BETA1.powi(adam.t);
+                let c2 = 1.0 - BETA2.powi(adam.t);
+                for li in 0..=last {
+                    adam_update(
+                        self.weights[li].as_mut_slice(),
+                        g.weights[li].as_slice(),
+                        adam.mw[li].as_mut_slice(),
+                        adam.vw[li].as_mut_slice(),
+                        cfg.learning_rate,
+                        c1,
+                        c2,
+                    );
+                    adam_update(
+                        self.biases[li].as_mut_slice(),
+                        g.biases[li].as_slice(),
+                        adam.mb[li].as_mut_slice(),
+                        adam.vb[li].as_mut_slice(),
+                        cfg.learning_rate,
+                        c1,
+                        c2,
+                    );
+                }
+                if b != bs {
+                    xb_full = DMatrix::zeros(self.spec.input, bs);
+                    yb_full = DMatrix::zeros(self.spec.output, bs);
+                }
+            }
+            train_loss = sum_loss / train_idx.len() as f64;
+            if val_idx.is_empty() {
+                continue;
+            }
+            let vl = self.data_loss(&self.predict_std(&xval), &yval, None);
+            if !vl.is_finite() {
+                return Err(NnError::Diverged);
+            }
+            if vl < best.0 {
+                best = (vl, epoch, self.weights.clone(), self.biases.clone());
+            } else if cfg.patience > 0 && epoch - best.1 >= cfg.patience {
+                break;
+            }
+        }
+        let (val_loss, best_epoch) = if val_idx.is_empty() {
+            (f64::NAN, epochs_run.saturating_sub(1))
+        } else {
+            self.weights = best.2;
+            self.biases = best.3;
+            (best.0, best.1)
+        };
+        Ok(FitReport {
+            epochs_run,
+            best_epoch,
+            train_loss,
+            val_loss,
+            val_indices: val_idx,
+        })
+    }
+}
+
+/// Metadata of a stored network (architecture and loss); weights and standardisation are
+/// tensors `{prefix}.w{l}`, `{prefix}.b{l}`, `{prefix}.x_mean`, `{prefix}.x_scale`,
+/// `{prefix}.y_mean`, `{prefix}.y_scale`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MlpMeta {
+    pub spec: MlpSpec,
+    pub loss: Loss,
+}
+
+impl Mlp {
+    /// Deterministic forward pass of one sample into `out` (data units), using `scratch`
+    /// (grown on first use, then reused: no allocation after warm-up).
+    pub fn forward_into(&self, x: &[f64], out: &mut [f64], scratch: &mut Vec<f64>) {
+        let widths = self.spec.widths();
+        let maxw = widths.iter().copied().max().unwrap_or(1);
+        if scratch.len() < 2 * maxw {
+            scratch.resize(2 * maxw, 0.0);
+        }
+        let (a, b) = scratch.split_at_mut(maxw);
+        self.x_norm.apply(x, &mut a[..self.spec.input]);
+        let last = self.weights.len() - 1;
+        let (mut cur, mut nxt) = (a, b);
+        for l in 0..=last {
+            let w = &self.weights[l];
+            let (wo, wi) = w.shape();
+            let ws = w.as_slice();
+            nxt[..wo].copy_from_slice(self.biases[l].as_slice());
+            for j in 0..wi {
+                let aj = cur[j];
+                if aj != 0.0 {
+                    let col = &ws[j * wo..(j + 1) * wo];
+                    for o in 0..wo {
+                        nxt[o] += aj * col[o];
+                    }
+                }
+            }
+            if l < last {
+                for v in nxt[..wo].iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+            std::mem::swap(&mut cur, &mut nxt);
+        }
+        let o = self.spec.output;
+        match self.loss {
+            Loss::Mse => self.y_norm.invert(&cur[..o], &mut out[..o]),
+            Loss::Logistic => out[..o].copy_from_slice(&cur[..o]),
+        }
+    }
+
+    /// Writes the tensors under `prefix` and returns the metadata to store beside them.
+    pub fn write(&self, w: &mut super::tensors::TensorWriter, prefix: &str) -> MlpMeta {
+        for l in 0..self.weights.len() {
+            w.put_matrix(&format!("{prefix}.w{l}"), &self.weights[l]);
+            w.put_vec(&format!("{prefix}.b{l}"), self.biases[l].as_slice());
+        }
+        w.put_vec(&format!("{prefix}.x_mean"), &self.x_norm.mean);
+        w.put_vec(&format!("{prefix}.x_scale"), &self.x_norm.scale);
+        w.put_vec(&format!("{prefix}.y_mean"), &self.y_norm.mean);
+        w.put_vec(&format!("{prefix}.y_scale"), &self.y_norm.scale);
+        MlpMeta {
+            spec: self.spec.clone(),
+            loss: self.loss,
+        }
+    }
+
+    /// Reads a network written by [`Mlp::write`].
+    pub fn read(
+        r: &super::tensors::TensorReader<'_>,
+        prefix: &str,
+        meta: &MlpMeta,
+    ) -> Result<Mlp, super::tensors::TensorError> {
+        use super::tensors::TensorError;
+        meta.spec
+            .check()
+            .map_err(|e| TensorError::Metadata(e.to_string()))?;
+        let widths = meta.spec.widths();
+        let mut weights = Vec::new();
+        let mut biases = Vec::new();
+        for l in 0..widths.len() - 1 {
+            weights.push(r.matrix(&format!("{prefix}.w{l}"), widths[l + 1], widths[l])?);
+            biases.push(r.dvector(&format!("{prefix}.b{l}"), widths[l + 1])?);
+        }
+        let x_norm = Standardizer {
+            mean: r.vec(&format!("{prefix}.x_mean"), meta.spec.input)?,
+            scale: r.vec(&format!("{prefix}.x_scale"), meta.spec.input)?,
+        };
+        let y_norm = Standardizer {
+            mean: r.vec(&format!("{prefix}.y_mean"), meta.spec.output)?,
+            scale: r.vec(&format!("{prefix}.y_scale"), meta.spec.output)?,
+        };
+        Mlp::from_parts(
+            meta.spec.clone(),
+            meta.loss,
+            weights,
+            biases,
+            x_norm,
+            y_norm,
+        )
+        .map_err(|e| TensorError::Metadata(format!("{prefix}: {e}")))
+    }
+}
+
+#[inline]
+pub fn sigmoid(z: f64) -> f64 {
+    if z >= 0.0 {
+        1.0 / (1.0 + (-z).exp())
+    } else {
+        let e = z.exp();
+        e / (1.0 + e)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn toy(n: usize, seed: u64) -> (DMatrix<f64>, DMatrix<f64>) {
+        let mut r = rng::rng_from_key(seed);
+        let x = DMatrix::from_fn(3, n, |_, _| rng::uniform(&mut r) * 2.0 - 1.0);
+        let y = DMatrix::from_fn(2, n, |i, j| {
+            if i == 0 {
+                (2.0 * x[(0, j)]).sin() + x[(1, j)] * x[(2, j)]
+            } else {
+                x[(0, j)].abs() - 0.5 * x[(2, j)]
+            }
+        });
+        (x, y)
+    }
+
+    fn check_grad(
+        net: &Mlp,
+        xs: &DMatrix<f64>,
+        ys: &DMatrix<f64>,
+        masks: Option<&[DMatrix<f64>]>,
+        l2: f64,
+    ) {
+        let (_, g) = net.loss_and_grad(xs, ys, masks, l2);
+        let h = 1e-6;
+        let mut worst: f64 = 0.0;
+        for l in 0..net.num_layers() {
+            for k in 0..net.weights[l].len() + net.biases[l].len() {
+                let mut p = net.clone();
+                let mut m = net.clone();
+                let nw = net.weights[l].len();
+                let analytic = if k < nw {
+                    p.weights[l].as_mut_slice()[k] += h;
+                    m.weights[l].as_mut_slice()[k] -= h;
+                    g.weights[l].as_slice()[k]
+                } else {
+                    p.biases[l][k - nw] += h;
+                    m.biases[l][k - nw] -= h;
+                    g.biases[l][k - nw]
+                };
+                let fd =
+                    (p.loss_value(xs, ys, masks, l2) - m.loss_value(xs, ys, masks, l2)) / (2.0 * h);
+                let err = (fd - analytic).abs() / (1e-6 + fd.abs().max(analytic.abs()));
+                worst = worst.max(err);
+                assert!(
+                    err < 1e-5 || (fd - analytic).abs() < 1e-8,
+                    "layer {l} param {k}: fd {fd} analytic {analytic}"
+                );
+            }
+        }
+        assert!(worst < 1e-5, "worst relative error {worst}");
+    }
+
+    #[test]
+    fn gradients_match_finite_differences() {
+        let (x, y) = toy(17, 1);
+        let net = Mlp::new(MlpSpec::new(3, &[7, 5], 2, 0.0), Loss::Mse, 3).unwrap();
+        check_grad(&net, &x, &y, None, 0.0);
+        check_grad(&net, &x, &y, None, 0.01);
+        // with fixed dropout masks
+        let dnet = Mlp::new(MlpSpec::new(3, &[7, 5], 2, 0.3), Loss::Mse, 4).unwrap();
+        let mut r = rng::rng_from_key(9);
+        let masks: Vec<DMatrix<f64>> = [7usize, 5]
+            .iter()
+            .map(|&w| {
+                DMatrix::from_fn(w, 17, |_, _| {
+                    if rng::uniform(&mut r) < 0.7 {
+                        1.0 / 0.7
+                    } else {
+                        0.0
+                    }
+                })
+            })
+            .collect();
+        check_grad(&dnet, &x, &y, Some(&masks), 0.01);
+        // logistic loss
+        let lnet = Mlp::new(MlpSpec::new(3, &[6], 1, 0.0), Loss::Logistic, 5).unwrap();
+        let yl = DMatrix::from_fn(1, 17, |_, j| if x[(0, j)] > 0.0 { 1.0 } else { 0.0 });
+        check_grad(&lnet, &x, &yl, None, 0.001);
+    }
+
+    #[test]
+    fn learns_a_nonlinear_map_and_is_deterministic() {
+        let (x, y) = toy(2000, 11);
+        let (xt, yt) = toy(500, 12);
+        let cfg = TrainConfig {
+            epochs: 300,
+            patience: 30,
+            learning_rate: 3e-3,
+            l2: 0.0,
+            ..Default::default()
+        };
+        let mut net = Mlp::new(MlpSpec::new(3, &[32, 32], 2, 0.0), Loss::Mse, 7).unwrap();
+        let rep = net.fit(&x, &y, &cfg, 42).unwrap();
+        let pred = net.predict_batch(&xt);
+        let mse: f64 = (&pred - &yt).norm_squared() / yt.len() as f64;
+        let var: f64 = yt.iter().map(|v| v * v).sum::<f64>() / yt.len() as f64;
+        assert!(
+            mse < 0.02 * var,
+            "held-out mse {mse} vs signal power {var}, report {rep:?}"
+        );
+        let mut net2 = Mlp::new(MlpSpec::new(3, &[32, 32], 2, 0.0), Loss::Mse, 7).unwrap();
+        let rep2 = net2.fit(&x, &y, &cfg, 42).unwrap();
+        assert_eq!(rep, rep2);
+        assert_eq!(net, net2);
+        // single-sample forward equals batch forward
+        let one = net.forward(xt.column(3).as_slice());
+        assert_eq!(one.as_slice(), pred.column(3).as_slice());
+    }
+
+    #[test]
+    fn rejects_bad_input() {
+        let mut net = Mlp::new(MlpSpec::new(3, &[4], 2, 0.0), Loss::Mse, 1).unwrap();
+        let x = DMatrix::from_element(3, 4, f64::NAN);
+        let y = DMatrix::zeros(2, 4);
+        assert_eq!(
+            net.fit(&x, &y, &TrainConfig::default(), 0),
+            Err(NnError::NonFinite)
+        );
+        let x = DMatrix::zeros(2, 4);
+        assert!(matches!(
+            net.fit(&x, &y, &TrainConfig::default(), 0),
+            Err(NnError::Shape(_))
+        ));
+        assert!(Mlp::new(MlpSpec::new(3, &[0], 2, 0.0), Loss::Mse, 1).is_err());
+        assert!(Mlp::new(MlpSpec::new(3, &[2], 2, 1.0), Loss::Mse, 1).is_err());
+    }
+}
