@@ -1,9 +1,504 @@
-//! `bagger replay`.
+//! `bagger replay BAG...`: the gate offline over MCAP bags; tau sweeps and calibration.
+//!
+//! See docs/REPLAY.md for the options and the outputs.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{anyhow, Context};
+
+use bagger::core::gate::{build_gate, GateConfig, GateKind};
+use bagger::core::learner::{Learner, LearnerConfig};
+use bagger::core::model::Model;
+use bagger::replay::bag::{BagOptions, JointField, MsgType};
+use bagger::replay::calibrate::conformal_k;
+use bagger::replay::engine::{decision_msg, replay, summarize, NoviceSource};
+use bagger::replay::load::{dataset_from_steps, held_out, load_bags};
+use bagger::replay::out::DecisionWriter;
+use bagger::replay::plot::{self, Color, Panel, Series};
+use bagger::replay::sweep::{self, StepEval};
+
+/// Options shared by `replay` and `train`: which topics and types to read.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TopicArgs {
+    /// Observation topic (bagger_msgs/Observation, std_msgs/Float64MultiArray or
+    /// sensor_msgs/JointState). A relative name also matches a namespaced one.
+    #[arg(long, default_value = "observation")]
+    pub observation_topic: String,
+    /// Novice command topic.
+    #[arg(long, default_value = "novice/command")]
+    pub novice_topic: String,
+    /// Expert command topic.
+    #[arg(long, default_value = "expert/command")]
+    pub expert_topic: String,
+    /// The arbiter's queries topic (bagger_msgs/QueriedSample).
+    #[arg(long, default_value = "queries")]
+    pub queries_topic: String,
+    /// The arbiter's decisions topic (bagger_msgs/Decision), compared with the replay.
+    #[arg(long, default_value = "decision")]
+    pub decisions_topic: String,
+    /// Observation type, for channels without a schema (else it must match the schema).
+    #[arg(long)]
+    pub observation_type: Option<MsgType>,
+    #[arg(long)]
+    pub novice_type: Option<MsgType>,
+    #[arg(long)]
+    pub expert_type: Option<MsgType>,
+    /// JointState fields read as the vector, in order.
+    #[arg(long, value_delimiter = ',', default_value = "position")]
+    pub joint_fields: Vec<JointField>,
+    /// How long after an observation a command may come and still answer it, when steps are
+    /// matched by time (bags without episode/step fields).
+    #[arg(long, default_value_t = 50.0)]
+    pub match_tolerance_ms: f64,
+}
+
+impl TopicArgs {
+    pub fn bag_options(&self) -> BagOptions {
+        BagOptions {
+            observation_topic: self.observation_topic.clone(),
+            novice_topic: self.novice_topic.clone(),
+            expert_topic: self.expert_topic.clone(),
+            queries_topic: self.queries_topic.clone(),
+            decisions_topic: self.decisions_topic.clone(),
+            observation_type: self.observation_type,
+            novice_type: self.novice_type,
+            expert_type: self.expert_type,
+            joint_fields: self.joint_fields.clone(),
+            match_tolerance_ns: (self.match_tolerance_ms.max(0.0) * 1e6) as u64,
+        }
+    }
+}
 
 /// Options of `bagger replay`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// MCAP files or rosbag2 bag directories.
+    #[arg(required = true)]
+    pub bags: Vec<PathBuf>,
+    /// Model file (from `bagger train` or the arbiter). Without it, a model is trained on the fly
+    /// from the bags' expert labels.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Gate: bagger, dagger, safe_dagger, expert_only, novice_only.
+    #[arg(long, default_value = "bagger")]
+    pub gate: GateKind,
+    /// The error bound tau.
+    #[arg(long, default_value_t = 0.15)]
+    pub tau: f64,
+    /// k in mu + k sigma <= tau.
+    #[arg(long, default_value_t = 2.0)]
+    pub k: f64,
+    /// Run seed: per-step randomness is step_key(seed, episode, step).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Novice action: auto (the bag's novice commands, or the model's policy if the bag has
+    /// none), bag, model.
+    #[arg(long, default_value = "auto")]
+    pub novice_source: NoviceSource,
+    #[command(flatten)]
+    pub topics: TopicArgs,
+    /// Output directory: decisions.mcap, summary.json, sweep.csv, sweep.png.
+    #[arg(long, default_value = "replay_out")]
+    pub out: PathBuf,
+    /// Topic of the decisions written.
+    #[arg(long, default_value = "/replay/decision")]
+    pub decision_topic: String,
+    /// Sweep tau: tau=FROM:TO:N.
+    #[arg(long)]
+    pub sweep: Option<String>,
+    /// Report the smallest tau whose query rate is at most this.
+    #[arg(long)]
+    pub target_query_rate: Option<f64>,
+    /// Calibrate k (split conformal) for a miss rate of at most this.
+    #[arg(long)]
+    pub target_miss_rate: Option<f64>,
+    /// With a model trained on the fly: the fraction of labelled steps held out of training
+    /// for calibration.
+    #[arg(long, default_value_t = 0.3)]
+    pub calibration_fraction: f64,
+    /// Learner settings (YAML or JSON of core::learner::LearnerConfig) for on-the-fly training.
+    #[arg(long)]
+    pub learner_config: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("bagger replay is not built yet")
+pub fn learner_config(path: &Option<PathBuf>) -> anyhow::Result<LearnerConfig> {
+    match path {
+        None => Ok(LearnerConfig::default()),
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("{}", p.display()))?;
+            serde_yaml::from_str(&text).map_err(|e| anyhow!("{}: {e}", p.display()))
+        }
+    }
+}
+
+pub fn progress_bar(len: u64, quiet: bool, what: &str) -> indicatif::ProgressBar {
+    if quiet {
+        return indicatif::ProgressBar::hidden();
+    }
+    let pb = indicatif::ProgressBar::new(len);
+    let style = indicatif::ProgressStyle::with_template(
+        "{msg} [{bar:40}] {human_pos}/{human_len} {per_sec} ETA {eta}",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+    .progress_chars("=> ");
+    pb.set_style(style);
+    pb.set_message(what.to_owned());
+    pb
+}
+
+/// Errors of this command print as one line (the library errors carry their causes in their
+/// message).
+pub fn run(args: Args) -> anyhow::Result<()> {
+    run_inner(args).map_err(|e| anyhow!("{}", one_line(&e)))
+}
+
+fn one_line(e: &anyhow::Error) -> String {
+    e.chain()
+        .map(|c| c.to_string())
+        .collect::<Vec<_>>()
+        .join(": ")
+        .replace('\n', " ")
+}
+
+fn run_inner(args: Args) -> anyhow::Result<()> {
+    let opts = args.topics.bag_options();
+    let spinner = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new_spinner()
+    };
+    let loaded = load_bags(&args.bags, &opts, &mut |p| {
+        spinner.set_message(format!("reading {p}"));
+        spinner.tick();
+    })
+    .map_err(|e| anyhow!("{e}"))?;
+    spinner.finish_and_clear();
+    for w in &loaded.warnings {
+        eprintln!("warning: {w}");
+    }
+    if loaded.steps.is_empty() {
+        return Err(anyhow!("the bags hold no steps"));
+    }
+
+    // The model: a file, or trained now on the labelled steps not held out for calibration.
+    let calibrate = args.target_miss_rate.is_some();
+    let trained_here = args.model.is_none();
+    let model: Model = match &args.model {
+        Some(p) => Model::load(p).map_err(|e| anyhow!("{}: {e}", p.display()))?,
+        None => {
+            let frac = if calibrate {
+                args.calibration_fraction
+            } else {
+                0.0
+            };
+            let (data, skipped) = dataset_from_steps(&loaded.steps, |s| {
+                !held_out(args.seed, s.episode, s.step, frac)
+            });
+            let data = data.ok_or_else(|| {
+                anyhow!("no --model given and the bags have no expert commands to train one")
+            })?;
+            if skipped > 0 {
+                eprintln!("warning: {skipped} labelled steps skipped (wrong length or not finite)");
+            }
+            let learner = Learner::new(learner_config(&args.learner_config)?);
+            let t = Instant::now();
+            let (m, rep) = learner
+                .train(&data, 1, args.seed)
+                .map_err(|e| anyhow!("training on the bags' expert labels: {e}"))?;
+            eprintln!(
+                "trained a model on {} labelled steps in {:.2} s (novice val loss {:.4}, mean error {:.4})",
+                rep.samples,
+                t.elapsed().as_secs_f64(),
+                rep.novice_val_loss,
+                rep.error_mean
+            );
+            m
+        }
+    };
+
+    let cfg = GateConfig {
+        gate: args.gate,
+        tau: args.tau,
+        k: args.k,
+        seed: args.seed,
+        ..GateConfig::default()
+    };
+    let gate = build_gate(&cfg).map_err(|e| anyhow!("gate: {e}"))?;
+
+    let pb = progress_bar(loaded.steps.len() as u64, args.quiet, "replay");
+    let t = Instant::now();
+    let replayed = replay(
+        gate.as_ref(),
+        Some(&model),
+        &loaded.steps,
+        args.novice_source,
+        loaded.has_novice_topic,
+        &mut |n| pb.set_position(n),
+    );
+    let secs = t.elapsed().as_secs_f64();
+    pb.finish_and_clear();
+
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}", args.out.display()))?;
+    let dpath = args.out.join("decisions.mcap");
+    let mut w = DecisionWriter::create(&dpath, &args.decision_topic)?;
+    for (s, r) in loaded.steps.iter().zip(&replayed) {
+        w.write(&decision_msg(s, r, model.version), s.log_time)?;
+    }
+    w.finish()?;
+
+    let mut summary = summarize(
+        gate.as_ref(),
+        args.tau,
+        args.seed,
+        &loaded.steps,
+        &replayed,
+        &loaded.recorded,
+    );
+    summary.bags = loaded.bags;
+    summary.truncated_bags = loaded.truncated;
+
+    println!(
+        "{} steps from {} bag(s) in {:.3} s ({:.0} decisions/s), gate {} tau {} k {} seed {}",
+        summary.steps,
+        summary.bags,
+        secs,
+        summary.steps as f64 / secs.max(1e-9),
+        summary.gate,
+        args.tau,
+        args.k,
+        args.seed
+    );
+    println!(
+        "queries {} ({:.2}%), novice {}, expert {}, fallback {}",
+        summary.queries,
+        100.0 * summary.query_rate,
+        summary.novice,
+        summary.expert,
+        summary.fallback
+    );
+    match summary.miss_rate {
+        Some(m) => println!(
+            "miss rate {:.3}% ({} of {} labelled steps{})",
+            100.0 * m,
+            summary.misses,
+            summary.labelled,
+            if summary.miss_rate_complete {
+                ", every step"
+            } else {
+                "; the expert's command is missing at some steps"
+            }
+        ),
+        None => println!("miss rate: n/a (no expert commands in the bags)"),
+    }
+    if summary.recorded_compared > 0 {
+        println!(
+            "recorded decisions reproduced: {} of {}{}",
+            summary.recorded_identical,
+            summary.recorded_compared,
+            summary
+                .first_difference
+                .as_ref()
+                .map(|d| format!("; first difference: {d}"))
+                .unwrap_or_default()
+        );
+    }
+
+    let mut report = serde_json::to_value(&summary)?;
+    let evals: Vec<StepEval> = replayed.iter().map(|r| r.eval()).collect();
+
+    // Calibration on held-out labelled steps.
+    let mut k_cal = None;
+    if let Some(alpha) = args.target_miss_rate {
+        let cal = loaded
+            .steps
+            .iter()
+            .zip(&replayed)
+            .filter(|(s, _)| {
+                !trained_here || held_out(args.seed, s.episode, s.step, args.calibration_fraction)
+            })
+            .filter_map(|(_, r)| r.error.map(|e| (e, r.decision.mu, r.decision.sigma)));
+        let c = conformal_k(cal, alpha).map_err(|e| anyhow!("calibration: {e}"))?;
+        println!(
+            "calibrated k = {:.4} for miss rate <= {} ({} held-out residuals, rank {}{})",
+            c.k,
+            alpha,
+            c.n,
+            c.rank,
+            if trained_here {
+                ""
+            } else {
+                "; the bags are assumed unseen by the model"
+            }
+        );
+        let r = sweep::row(&evals, args.tau, c.k);
+        println!(
+            "at tau {} with k {:.4}: query rate {:.2}%, miss rate {}",
+            args.tau,
+            c.k,
+            100.0 * r.query_rate,
+            r.miss_rate
+                .map(|m| format!("{:.3}%", 100.0 * m))
+                .unwrap_or_else(|| "n/a".into())
+        );
+        report["calibration"] = serde_json::json!({
+            "k": c.k, "alpha": c.alpha, "n": c.n, "rank": c.rank, "skipped": c.skipped,
+            "held_out_of_training": trained_here,
+            "query_rate_at_tau": r.query_rate, "miss_rate_at_tau": r.miss_rate,
+        });
+        k_cal = Some(c.k);
+    }
+    if let Some(q) = args.target_query_rate {
+        match sweep::tau_for_query_rate(&evals, args.k, q) {
+            Some(t) => {
+                let r = sweep::row(&evals, t, args.k);
+                println!(
+                    "tau for query rate <= {q}: {t:.6} (query rate {:.2}%, miss rate {})",
+                    100.0 * r.query_rate,
+                    r.miss_rate
+                        .map(|m| format!("{:.3}%", 100.0 * m))
+                        .unwrap_or_else(|| "n/a".into())
+                );
+                report["tau_for_target_query_rate"] = serde_json::json!(t);
+            }
+            None => println!(
+                "no tau reaches query rate <= {q}: steps without a novice command are always queries"
+            ),
+        }
+    }
+    if let Some(spec) = &args.sweep {
+        let taus = sweep::parse_sweep(spec)?;
+        let base = sweep::sweep(&evals, &taus, args.k);
+        let cal = k_cal.map(|k| sweep::sweep(&evals, &taus, k));
+        print!("{}", sweep::table(&base, cal.as_deref()));
+        if let (Some(a), Some(cal)) = (args.target_miss_rate, &cal) {
+            let over: Vec<String> = base
+                .iter()
+                .filter(|r| r.miss_rate.is_some_and(|m| m > a))
+                .map(|r| format!("{:.4}", r.tau))
+                .collect();
+            let over_cal = cal
+                .iter()
+                .filter(|r| r.miss_rate.is_some_and(|m| m > a))
+                .count();
+            println!(
+                "miss rate over {a} with k {}: at {} of {} taus{}; with calibrated k: at {}",
+                args.k,
+                over.len(),
+                base.len(),
+                if over.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", over.join(", "))
+                },
+                over_cal
+            );
+        }
+        let mut rows = base.clone();
+        if let Some(c) = &cal {
+            rows.extend_from_slice(c);
+        }
+        let csv = args.out.join("sweep.csv");
+        sweep::write_csv(&csv, &rows)?;
+        let png = args.out.join("sweep.png");
+        write_sweep_plot(
+            &png,
+            &base,
+            cal.as_deref(),
+            args.target_query_rate,
+            args.target_miss_rate,
+            report["tau_for_target_query_rate"].as_f64(),
+            args.tau,
+        )?;
+        println!("wrote {} and {}", csv.display(), png.display());
+        report["sweep"] = serde_json::to_value(
+            rows.iter()
+                .map(|r| serde_json::json!({"tau": r.tau, "k": r.k, "query_rate": r.query_rate, "miss_rate": r.miss_rate}))
+                .collect::<Vec<_>>(),
+        )?;
+    }
+    report["decisions_per_s"] = serde_json::json!(summary.steps as f64 / secs.max(1e-9));
+    report["decisions_file"] = serde_json::json!(dpath.display().to_string());
+    let spath = args.out.join("summary.json");
+    std::fs::write(&spath, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("{}", spath.display()))?;
+    println!("wrote {} and {}", dpath.display(), spath.display());
+    Ok(())
+}
+
+fn write_sweep_plot(
+    path: &std::path::Path,
+    base: &[sweep::SweepRow],
+    cal: Option<&[sweep::SweepRow]>,
+    target_q: Option<f64>,
+    target_miss: Option<f64>,
+    tau_q: Option<f64>,
+    tau: f64,
+) -> anyhow::Result<()> {
+    let series = |rows: &[sweep::SweepRow],
+                  f: &dyn Fn(&sweep::SweepRow) -> Option<f64>,
+                  c,
+                  label: String| Series {
+        label,
+        color: c,
+        points: rows
+            .iter()
+            .filter_map(|r| f(r).map(|y| (r.tau, y)))
+            .collect(),
+    };
+    let k0 = base.first().map(|r| r.k).unwrap_or(f64::NAN);
+    let mut q = Panel {
+        title: "QUERY RATE".into(),
+        percent: true,
+        ..Default::default()
+    };
+    let mut m = Panel {
+        title: "MISS RATE (NOVICE ACTED, ERROR > TAU)".into(),
+        percent: true,
+        ..Default::default()
+    };
+    q.series.push(series(
+        base,
+        &|r| Some(r.query_rate),
+        Color::Blue,
+        format!("k = {k0:.2}"),
+    ));
+    m.series.push(series(
+        base,
+        &|r| r.miss_rate,
+        Color::Blue,
+        format!("k = {k0:.2}"),
+    ));
+    if let Some(cal) = cal {
+        let k1 = cal.first().map(|r| r.k).unwrap_or(f64::NAN);
+        q.series.push(series(
+            cal,
+            &|r| Some(r.query_rate),
+            Color::Orange,
+            format!("k = {k1:.2} calibrated"),
+        ));
+        m.series.push(series(
+            cal,
+            &|r| r.miss_rate,
+            Color::Orange,
+            format!("k = {k1:.2} calibrated"),
+        ));
+    }
+    if let Some(t) = target_q {
+        q.hlines
+            .push((t, Color::Red, format!("target {:.1}%", 100.0 * t)));
+    }
+    if let Some(t) = tau_q {
+        q.vlines.push((t, Color::Green, format!("tau = {t:.3}")));
+    }
+    if let Some(a) = target_miss {
+        m.hlines
+            .push((a, Color::Red, format!("target {:.1}%", 100.0 * a)));
+    }
+    m.vlines.push((tau, Color::Grey, format!("tau = {tau}")));
+    plot::write_png(path, "BAGGER REPLAY: TAU SWEEP", "TAU", &[q, m], 900, 640)?;
+    Ok(())
 }

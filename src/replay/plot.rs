@@ -378,18 +378,11 @@ pub fn render(title: &str, x_label: &str, panels: &[Panel], w: usize, h: usize) 
                 );
             }
         }
-        // Legend (top right, inside).
-        let lw = p
-            .series
-            .iter()
-            .map(|s| text_width(&s.label, 1))
-            .max()
-            .unwrap_or(0)
-            + 34;
-        let mut ly = py + 16;
-        for s in &p.series {
-            let lx = left + pw - lw - 8;
-            c.rect(lx - 4, ly - 4, lx + lw, ly + 10, Color::White);
+        // Legend: right-aligned on the panel's title line, outside the plot area.
+        let mut lx = left + pw;
+        for s in p.series.iter().rev() {
+            lx -= text_width(&s.label, 1) + 34;
+            let ly = py - 14;
             c.line(
                 (lx as f64, (ly + 3) as f64),
                 ((lx + 22) as f64, (ly + 3) as f64),
@@ -398,7 +391,6 @@ pub fn render(title: &str, x_label: &str, panels: &[Panel], w: usize, h: usize) 
                 0,
             );
             c.text(lx + 28, ly, &s.label, Color::Black, 1);
-            ly += 16;
         }
     }
     c.text(

@@ -1,0 +1,290 @@
+//! The replay itself: a gate and a model over every step of the bags.
+//!
+//! Each step becomes a [`core::gate::StepInput`](crate::core::gate::StepInput) exactly as the
+//! arbiter builds it: the state, the novice's command when there is one, and whether the expert's
+//! command exists. The gate draws its per-step randomness from
+//! `core::rng::step_key(seed, episode, step)`, so the same bag, model and seed give the same
+//! decisions, bit for bit, here and online.
+//!
+//! The novice action of a step ([`NoviceSource`]): the bag's novice command, or the model's
+//! novice policy run on the state (for bags with no novice topic, or to ask "what would this
+//! model have done").
+//!
+//! Who acts: the gate's actor; an expert choice with no expert command in the bag is a
+//! FALLBACK, as in the arbiter.
+
+use std::collections::HashMap;
+
+use crate::core::gate::{Actor, Gate, GateDecision, StepInput};
+use crate::core::model::Model;
+use crate::msgs::{Decision, Header, Source, Time};
+use crate::replay::bag::Step;
+use crate::replay::sweep::StepEval;
+
+/// Where a step's novice action comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NoviceSource {
+    /// The bag's novice command where it has one; the model's policy for bags without a novice
+    /// topic.
+    Auto,
+    /// Only the bag's novice commands (a step without one has no novice).
+    Bag,
+    /// The model's novice policy on every step.
+    Model,
+}
+
+impl std::str::FromStr for NoviceSource {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(NoviceSource::Auto),
+            "bag" => Ok(NoviceSource::Bag),
+            "model" => Ok(NoviceSource::Model),
+            _ => Err(format!("unknown novice source '{s}' (auto, bag, model)")),
+        }
+    }
+}
+
+/// One replayed step.
+#[derive(Debug, Clone, Copy)]
+pub struct Replayed {
+    pub decision: GateDecision,
+    pub source: Source,
+    /// `||novice - expert||` when both are known.
+    pub error: Option<f64>,
+    pub novice_ok: bool,
+}
+
+impl Replayed {
+    pub fn eval(&self) -> StepEval {
+        StepEval {
+            mu: self.decision.mu,
+            sigma: self.decision.sigma,
+            novice_ok: self.novice_ok,
+            error: self.error,
+        }
+    }
+}
+
+fn l2(a: &[f64], b: &[f64]) -> Option<f64> {
+    if a.len() != b.len() {
+        return None;
+    }
+    let e = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt();
+    e.is_finite().then_some(e)
+}
+
+/// Runs `gate` over `steps`. `has_novice_topic`: whether the bags had novice commands (for
+/// [`NoviceSource::Auto`]). `progress` is called with the number of steps done every 4096 steps
+/// and at the end.
+pub fn replay(
+    gate: &dyn Gate,
+    model: Option<&Model>,
+    steps: &[Step],
+    novice: NoviceSource,
+    has_novice_topic: bool,
+    progress: &mut dyn FnMut(u64),
+) -> Vec<Replayed> {
+    let use_model = match novice {
+        NoviceSource::Model => true,
+        NoviceSource::Bag => false,
+        NoviceSource::Auto => !has_novice_topic,
+    };
+    let mut out = Vec::with_capacity(steps.len());
+    for (i, s) in steps.iter().enumerate() {
+        let model_action: Option<Vec<f64>> = if use_model {
+            model.and_then(|m| m.novice.try_act(&s.state).ok())
+        } else {
+            None
+        };
+        let novice_action: Option<&[f64]> = if use_model {
+            model_action.as_deref()
+        } else {
+            s.novice.as_deref()
+        };
+        let input = StepInput {
+            episode: s.episode,
+            step: s.step,
+            state: &s.state,
+            novice: novice_action,
+            expert_available: s.expert.is_some(),
+        };
+        let decision = gate.decide(model, &input);
+        let source = match decision.actor {
+            Actor::Novice => Source::Novice,
+            Actor::Expert if s.expert.is_some() => Source::Expert,
+            Actor::Expert => Source::Fallback,
+        };
+        let error = match (novice_action, s.expert.as_deref()) {
+            (Some(n), Some(e)) => l2(n, e),
+            _ => None,
+        };
+        out.push(Replayed {
+            decision,
+            source,
+            error,
+            novice_ok: novice_action.is_some(),
+        });
+        if (i + 1) % 4096 == 0 {
+            progress((i + 1) as u64);
+        }
+    }
+    progress(steps.len() as u64);
+    out
+}
+
+/// The Decision message of a replayed step, stamped with the observation's stamp.
+pub fn decision_msg(step: &Step, r: &Replayed, model_version: u64) -> Decision {
+    Decision {
+        header: Header {
+            stamp: Time::from_nanos(step.stamp),
+            frame_id: String::new(),
+        },
+        episode: step.episode,
+        step: step.step,
+        source: r.source.code(),
+        mu: r.decision.mu,
+        sigma: r.decision.sigma,
+        ucb: r.decision.ucb,
+        tau: r.decision.tau,
+        reason: r.decision.reason.as_str().to_owned(),
+        query: r.decision.query,
+        model_version,
+    }
+}
+
+/// What a replay found.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Summary {
+    pub bags: usize,
+    pub steps: usize,
+    pub queries: usize,
+    pub query_rate: f64,
+    pub novice: usize,
+    pub expert: usize,
+    pub fallback: usize,
+    /// Steps where the expert's command (hence the novice's true error) is known.
+    pub labelled: usize,
+    /// Novice acted although its error was over tau (among the labelled steps).
+    pub misses: usize,
+    /// misses / labelled; `None` without labels.
+    pub miss_rate: Option<f64>,
+    /// Every step is labelled, so the miss rate covers the whole replay.
+    pub miss_rate_complete: bool,
+    pub gate: String,
+    pub tau: f64,
+    pub seed: u64,
+    pub truncated_bags: usize,
+    /// Recorded Decisions in the bags compared with the replayed ones (same episode and step).
+    pub recorded_compared: usize,
+    /// Of those, identical in source, query, reason and the bits of mu, sigma, ucb, tau.
+    pub recorded_identical: usize,
+    pub first_difference: Option<String>,
+}
+
+/// Counts a replay. `recorded` are Decision messages read from the bags.
+pub fn summarize(
+    gate: &dyn Gate,
+    tau: f64,
+    seed: u64,
+    steps: &[Step],
+    replayed: &[Replayed],
+    recorded: &[Decision],
+) -> Summary {
+    let mut s = Summary {
+        bags: 0,
+        steps: steps.len(),
+        queries: 0,
+        query_rate: 0.0,
+        novice: 0,
+        expert: 0,
+        fallback: 0,
+        labelled: 0,
+        misses: 0,
+        miss_rate: None,
+        miss_rate_complete: false,
+        gate: gate.name().to_owned(),
+        tau,
+        seed,
+        truncated_bags: 0,
+        recorded_compared: 0,
+        recorded_identical: 0,
+        first_difference: None,
+    };
+    for r in replayed {
+        if r.decision.query {
+            s.queries += 1;
+        }
+        match r.source {
+            Source::Novice => s.novice += 1,
+            Source::Expert => s.expert += 1,
+            Source::Fallback => s.fallback += 1,
+        }
+        if let Some(e) = r.error {
+            s.labelled += 1;
+            if r.source == Source::Novice && e > r.decision.tau {
+                s.misses += 1;
+            }
+        }
+    }
+    if s.steps > 0 {
+        s.query_rate = s.queries as f64 / s.steps as f64;
+    }
+    if s.labelled > 0 {
+        s.miss_rate = Some(s.misses as f64 / s.labelled as f64);
+    }
+    s.miss_rate_complete = s.steps > 0 && s.labelled == s.steps;
+    if !recorded.is_empty() {
+        let mut by_key: HashMap<(u32, u32), usize> = HashMap::with_capacity(steps.len());
+        for (i, st) in steps.iter().enumerate() {
+            by_key.entry((st.episode, st.step)).or_insert(i);
+        }
+        for d in recorded {
+            let Some(&i) = by_key.get(&(d.episode, d.step)) else {
+                continue;
+            };
+            s.recorded_compared += 1;
+            let mine = decision_msg(&steps[i], &replayed[i], d.model_version);
+            if same_decision(&mine, d) {
+                s.recorded_identical += 1;
+            } else if s.first_difference.is_none() {
+                s.first_difference = Some(format!(
+                    "episode {} step {}: recorded {} {} mu {} sigma {}, replayed {} {} mu {} sigma {}",
+                    d.episode,
+                    d.step,
+                    Source::from_code(d.source).map(|x| x.as_str()).unwrap_or("?"),
+                    d.reason,
+                    d.mu,
+                    d.sigma,
+                    Source::from_code(mine.source)
+                        .map(|x| x.as_str())
+                        .unwrap_or("?"),
+                    mine.reason,
+                    mine.mu,
+                    mine.sigma
+                ));
+            }
+        }
+    }
+    s
+}
+
+fn same_f(a: f64, b: f64) -> bool {
+    a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
+}
+
+/// Same decision: source, query, reason, and mu, sigma, ucb, tau bit for bit (NaN equals NaN).
+pub fn same_decision(a: &Decision, b: &Decision) -> bool {
+    a.source == b.source
+        && a.query == b.query
+        && a.reason == b.reason
+        && same_f(a.mu, b.mu)
+        && same_f(a.sigma, b.sigma)
+        && same_f(a.ucb, b.ucb)
+        && same_f(a.tau, b.tau)
+}
