@@ -100,3 +100,68 @@ fn rosbags_float64_bag_reads_bit_for_bit() {
         assert_eq!(bits(st.expert.as_deref().unwrap()), bits(&s.expert[k]));
     }
 }
+
+#[test]
+fn rosbags_bag_replays_to_the_in_process_decisions() {
+    use bagger::core::dataset::Dataset;
+    use bagger::core::gate::{build_gate, GateConfig, StepInput};
+    use bagger::core::learner::{Learner, LearnerConfig};
+    use bagger::replay::engine::{replay, NoviceSource};
+
+    let dir = tempfile::tempdir().unwrap();
+    let s = spec(400);
+    let bag = write_with_rosbags(dir.path(), &s);
+    // One model, trained in-process on the first 200 (state, expert) pairs.
+    let mut data = Dataset::new(11, 2);
+    for k in 0..200 {
+        if k != 3 {
+            data.push(&s.states[k], &s.expert[k]).unwrap();
+        }
+    }
+    let (model, _) = Learner::new(LearnerConfig::default())
+        .train(&data, 1, 11)
+        .unwrap();
+    for tau in [0.05, 0.15, 0.4] {
+        let cfg = GateConfig {
+            tau,
+            seed: 99,
+            ..GateConfig::default()
+        };
+        let gate = build_gate(&cfg).unwrap();
+        // From the bag.
+        let o = BagOptions::default();
+        let steps = assemble_steps(&read_bag_path(&bag, &o).unwrap(), 0, &o);
+        let from_bag = replay(
+            gate.as_ref(),
+            Some(&model),
+            &steps,
+            NoviceSource::Auto,
+            true,
+            &mut |_| {},
+        );
+        // In-process, on the vectors the bag was written from.
+        let mut novice_acts = 0;
+        for k in 0..400 {
+            let input = StepInput {
+                episode: 0,
+                step: k as u32,
+                state: &s.states[k],
+                novice: Some(&s.novice[k]),
+                expert_available: true,
+            };
+            let d = gate.decide(Some(&model), &input);
+            assert!(
+                d.same_bits(&from_bag[k].decision),
+                "tau {tau} step {k}: {d:?} vs {:?}",
+                from_bag[k].decision
+            );
+            novice_acts += (d.actor == bagger::core::gate::Actor::Novice) as usize;
+        }
+        if tau == 0.4 {
+            assert!(
+                novice_acts > 0,
+                "the comparison should cover novice decisions too"
+            );
+        }
+    }
+}

@@ -150,10 +150,20 @@ pub fn progress_bar(len: u64, quiet: bool, what: &str) -> indicatif::ProgressBar
     pb
 }
 
-/// Errors of this command print as one line (the library errors carry their causes in their
+/// Errors of this command print as one line on stderr, `error: FILE: what is wrong`, and exit
+/// with status 1, whatever RUST_BACKTRACE says (the library errors carry their causes in their
 /// message).
 pub fn run(args: Args) -> anyhow::Result<()> {
-    run_inner(args).map_err(|e| anyhow!("{}", one_line(&e)))
+    exit_on_error(run_inner(args))
+}
+
+/// Prints `error: <one line>` and exits 1 on error.
+pub fn exit_on_error(r: anyhow::Result<()>) -> anyhow::Result<()> {
+    if let Err(e) = r {
+        eprintln!("error: {}", one_line(&e));
+        std::process::exit(1);
+    }
+    Ok(())
 }
 
 fn one_line(e: &anyhow::Error) -> String {

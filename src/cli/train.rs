@@ -39,16 +39,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    run_inner(args).map_err(|e| {
-        anyhow!(
-            "{}",
-            e.chain()
-                .map(|c| c.to_string())
-                .collect::<Vec<_>>()
-                .join(": ")
-                .replace('\n', " ")
-        )
-    })
+    super::replay::exit_on_error(run_inner(args))
 }
 
 fn run_inner(args: Args) -> anyhow::Result<()> {

@@ -55,10 +55,13 @@ def write_bag(bag_dir: Path, spec: dict) -> Path:
 
 
 def bagger_bin() -> Path:
-    for p in (os.environ.get("BAGGER_BIN"), ROOT / "target/release/bagger", ROOT / "target/debug/bagger"):
-        if p and Path(p).exists():
-            return Path(p)
-    raise FileNotFoundError("build bagger first (cargo build), or set BAGGER_BIN")
+    """$BAGGER_BIN, else the newer of target/release/bagger and target/debug/bagger."""
+    if os.environ.get("BAGGER_BIN"):
+        return Path(os.environ["BAGGER_BIN"])
+    built = [p for p in (ROOT / "target/release/bagger", ROOT / "target/debug/bagger") if p.exists()]
+    if not built:
+        raise FileNotFoundError("build bagger first (cargo build), or set BAGGER_BIN")
+    return max(built, key=lambda p: p.stat().st_mtime)
 
 
 def synthetic_spec(n: int) -> dict:
