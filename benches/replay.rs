@@ -6,6 +6,10 @@
 //! - `read_and_replay`: reading the steps from an in-memory MCAP bag, then the replay.
 //!
 //! Target: >= 100k decisions/s on one core for `gate_replay`.
+//!
+//! The `*_cpu` rows time the same work in this thread's CPU time (Linux
+//! `/proc/thread-self/schedstat`), so a machine shared with other jobs still gives the
+//! one-core figure; the plain rows are wall-clock time.
 
 use std::collections::BTreeMap;
 use std::io::Cursor;
@@ -25,6 +29,24 @@ use bagger::replay::engine::{replay, NoviceSource};
 
 const N: usize = 20_000;
 
+/// This thread's CPU time in ns (Linux), or `None` elsewhere.
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
+/// Times `f` in thread CPU time (falls back to wall time off Linux).
+fn cpu_time(iters: u64, mut f: impl FnMut()) -> std::time::Duration {
+    let (c0, w0) = (thread_cpu_ns(), std::time::Instant::now());
+    for _ in 0..iters {
+        f();
+    }
+    match (c0, thread_cpu_ns()) {
+        (Some(a), Some(b)) => std::time::Duration::from_nanos(b.saturating_sub(a)),
+        _ => w0.elapsed(),
+    }
+}
+
 fn state(k: usize) -> Vec<f64> {
     (0..11)
         .map(|i| ((k * 11 + i) as f64 * 0.377).sin())
@@ -43,11 +65,10 @@ fn bag_bytes() -> Vec<u8> {
         .profile("ros2")
         .create(Cursor::new(Vec::new()))
         .unwrap();
-    let ch =
-        |w: &mut mcap::Writer<Cursor<Vec<u8>>>, topic: &str, name: String, text: String| {
-            let sid = w.add_schema(&name, "ros2msg", text.as_bytes()).unwrap();
-            w.add_channel(sid, topic, "cdr", &BTreeMap::new()).unwrap()
-        };
+    let ch = |w: &mut mcap::Writer<Cursor<Vec<u8>>>, topic: &str, name: String, text: String| {
+        let sid = w.add_schema(&name, "ros2msg", text.as_bytes()).unwrap();
+        w.add_channel(sid, topic, "cdr", &BTreeMap::new()).unwrap()
+    };
     let o = ch(
         &mut w,
         "/observation",
@@ -181,6 +202,34 @@ fn bench(c: &mut Criterion) {
                 &mut |_| {},
             )
             .len()
+        })
+    });
+    g.bench_function("predict_only_cpu", |b| {
+        b.iter_custom(|iters| {
+            cpu_time(iters, || {
+                let mut acc = 0.0;
+                for s in &steps {
+                    acc += pred.predict(&s.state, step_key(0, s.episode, s.step)).mu;
+                }
+                std::hint::black_box(acc);
+            })
+        })
+    });
+    g.bench_function("gate_replay_cpu", |b| {
+        b.iter_custom(|iters| {
+            cpu_time(iters, || {
+                std::hint::black_box(
+                    replay(
+                        gate.as_ref(),
+                        Some(&model),
+                        &steps,
+                        NoviceSource::Auto,
+                        true,
+                        &mut |_| {},
+                    )
+                    .len(),
+                );
+            })
         })
     });
     g.finish();

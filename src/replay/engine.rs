@@ -11,7 +11,8 @@
 //! model have done").
 //!
 //! Who acts: the gate's actor; an expert choice with no expert command in the bag is a
-//! FALLBACK, as in the arbiter.
+//! FALLBACK (reason `expert_missing`), and a query needs the expert's command, as in the
+//! arbiter (src/arbiter/).
 
 use std::collections::HashMap;
 
@@ -48,8 +49,15 @@ impl std::str::FromStr for NoviceSource {
 /// One replayed step.
 #[derive(Debug, Clone, Copy)]
 pub struct Replayed {
+    /// What the gate said.
     pub decision: GateDecision,
+    /// Who acts: the gate's actor, or FALLBACK when it chose the expert and the bag has none.
     pub source: Source,
+    /// The Decision's reason, as the arbiter words it: the gate's, or `expert_missing` for a
+    /// fallback.
+    pub reason: &'static str,
+    /// A query: the gate asked for the label and the expert's command exists.
+    pub query: bool,
     /// `||novice - expert||` when both are known.
     pub error: Option<f64>,
     pub novice_ok: bool,
@@ -124,9 +132,16 @@ pub fn replay(
             (Some(n), Some(e)) => l2(n, e),
             _ => None,
         };
+        let reason = if source == Source::Fallback {
+            "expert_missing"
+        } else {
+            decision.reason.as_str()
+        };
         out.push(Replayed {
             decision,
             source,
+            reason,
+            query: decision.query && s.expert.is_some(),
             error,
             novice_ok: novice_action.is_some(),
         });
@@ -152,8 +167,8 @@ pub fn decision_msg(step: &Step, r: &Replayed, model_version: u64) -> Decision {
         sigma: r.decision.sigma,
         ucb: r.decision.ucb,
         tau: r.decision.tau,
-        reason: r.decision.reason.as_str().to_owned(),
-        query: r.decision.query,
+        reason: r.reason.to_owned(),
+        query: r.query,
         model_version,
     }
 }
@@ -217,7 +232,7 @@ pub fn summarize(
         first_difference: None,
     };
     for r in replayed {
-        if r.decision.query {
+        if r.query {
             s.queries += 1;
         }
         match r.source {
