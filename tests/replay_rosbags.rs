@@ -141,7 +141,7 @@ fn rosbags_bag_replays_to_the_in_process_decisions() {
         );
         // In-process, on the vectors the bag was written from.
         let mut novice_acts = 0;
-        for k in 0..400 {
+        for (k, fb) in from_bag.iter().enumerate() {
             let input = StepInput {
                 episode: 0,
                 step: k as u32,
@@ -151,9 +151,9 @@ fn rosbags_bag_replays_to_the_in_process_decisions() {
             };
             let d = gate.decide(Some(&model), &input);
             assert!(
-                d.same_bits(&from_bag[k].decision),
+                d.same_bits(&fb.decision),
                 "tau {tau} step {k}: {d:?} vs {:?}",
-                from_bag[k].decision
+                fb.decision
             );
             novice_acts += (d.actor == bagger::core::gate::Actor::Novice) as usize;
         }
