@@ -1,0 +1,27 @@
+"""Experts by task name."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from .base import Expert
+from .reacher_ik import ReacherIK
+
+
+def _hopper() -> Expert:
+    from .hopper_mpc import make_hopper_expert
+
+    return make_hopper_expert()
+
+
+EXPERTS: dict[str, Callable[[], Expert]] = {"reacher": ReacherIK, "hopper": _hopper}
+
+
+def make_expert(task: str) -> Expert:
+    try:
+        return EXPERTS[task]()
+    except KeyError:
+        raise ValueError(f"no expert for task {task!r}; known: {', '.join(sorted(EXPERTS))}") from None
+
+
+__all__ = ["EXPERTS", "Expert", "ReacherIK", "make_expert"]
