@@ -1,0 +1,205 @@
+"""`python -m sim_bridge {sim,expert,eval-expert,render} ... [--ros-args ...]`."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """Our own options, and the `--ros-args ...` tail (handed to rclpy as it is)."""
+    if "--ros-args" in argv:
+        i = argv.index("--ros-args")
+        return argv[:i], ["sim_bridge", *argv[i:]]
+    return argv, ["sim_bridge"]
+
+
+def _episodes_list(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected episode numbers like 0,19, got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .tasks import TASKS
+
+    p = argparse.ArgumentParser(
+        prog="python -m sim_bridge",
+        description="bagger's simulator side: MuJoCo tasks, experts and the rclpy bridge node. "
+        "ROS options go after --ros-args (e.g. --ros-args -r __ns:=/robot1).",
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    s = sub.add_parser("sim", help="run the task as a ROS 2 node (observation/command/episode)")
+    s.add_argument("--task", choices=sorted(TASKS), default="reacher")
+    s.add_argument("--episodes", type=int, default=20, help="episodes to run (default 20)")
+    s.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    s.add_argument("--seed", type=int, default=0, help="episode e is reset with seed + e (default 0)")
+    s.add_argument("--first-episode", type=int, default=None,
+                   help="number of the first episode (default: the arbiter's last_episode_processed + 1)")
+    s.add_argument("--rate", type=float, default=None,
+                   help="real time: control rate in Hz (default 1/dt of the task: Reacher 50, Hopper 125)")
+    s.add_argument("--subscribers", type=int, default=3,
+                   help="observation subscribers to wait for before the first step (default 3: "
+                   "arbiter, novice, expert)")
+    s.add_argument("--startup-timeout", type=float, default=60.0, help="seconds (default 60)")
+    s.add_argument("--step-timeout", type=float, default=10.0,
+                   help="lockstep: seconds to wait for one command (default 10)")
+    s.add_argument("--episode-timeout", type=float, default=300.0,
+                   help="lockstep: seconds to wait for the arbiter after an episode (default 300)")
+    s.add_argument("--csv", type=Path, default=None, help="per-episode metrics CSV to write")
+    s.add_argument("--video-dir", type=Path, default=None, help="write rendered episodes here (GIF + PNG)")
+    s.add_argument("--video-episodes", type=_episodes_list, default=(),
+                   help="comma-separated episode numbers to render (with --video-dir)")
+    s.add_argument("--node-name", default="sim_bridge")
+
+    e = sub.add_parser("expert", help="run the task's expert as a ROS 2 node (expert/command)")
+    e.add_argument("--task", choices=sorted(TASKS), default="reacher")
+    e.add_argument("--node-name", default="expert")
+
+    v = sub.add_parser("eval-expert", help="score the expert offline (no ROS) over seeds")
+    v.add_argument("--task", choices=sorted(TASKS), default="reacher")
+    v.add_argument("--seeds", type=int, default=100, help="episodes, seeds 0..N-1 (default 100)")
+    v.add_argument("--first-seed", type=int, default=0)
+
+    r = sub.add_parser("render", help="render one expert episode offscreen (MUJOCO_GL=egl)")
+    r.add_argument("--task", choices=sorted(TASKS), default="reacher")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--out", type=Path, default=Path("runs/render/episode"),
+                   help="output stem: writes STEM.gif and STEM_last.png")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    own, ros_args = _split_ros_args(list(sys.argv[1:] if argv is None else argv))
+    args = build_parser().parse_args(own)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        datefmt="%H:%M:%S",
+    )
+    if args.cmd == "sim":
+        return _sim(args, ros_args)
+    if args.cmd == "expert":
+        return _expert(args, ros_args)
+    if args.cmd == "eval-expert":
+        return _eval_expert(args)
+    if args.cmd == "render":
+        return _render(args)
+    return 2
+
+
+def _sim(args: argparse.Namespace, ros_args: list[str]) -> int:
+    from .bridge import BridgeConfig, BridgeError, SimBridge, summary
+    from .ros_common import Stop, ros_node
+    from .tasks import make_task
+
+    cfg = BridgeConfig(
+        episodes=args.episodes, mode=args.mode, seed=args.seed, first_episode=args.first_episode,
+        rate_hz=args.rate, subscribers=args.subscribers, startup_timeout_s=args.startup_timeout,
+        step_timeout_s=args.step_timeout, episode_timeout_s=args.episode_timeout, csv_path=args.csv,
+        video_dir=args.video_dir, video_episodes=args.video_episodes,
+    )
+    task = make_task(args.task)
+    try:
+        with ros_node(args.node_name, ros_args) as (node, _):
+            bridge = SimBridge(node, task, cfg)
+            try:
+                results = bridge.run()
+            finally:
+                print(f"[sim] summary: {summary(bridge.results)}", flush=True)
+    except BridgeError as err:
+        print(f"[sim] ERROR: {err}", file=sys.stderr, flush=True)
+        return 1
+    except Stop as sig:
+        print(f"[sim] stopped by {sig}", file=sys.stderr, flush=True)
+        return 130
+    return 0 if len(results) == cfg.episodes else 1
+
+
+def _expert(args: argparse.Namespace, ros_args: list[str]) -> int:
+    from .expert_node import ExpertNode
+    from .experts import make_expert
+    from .ros_common import Stop, ros_node
+    from .tasks import make_task
+
+    task = make_task(args.task)
+    expert = make_expert(args.task)
+    try:
+        with ros_node(args.node_name, ros_args) as (node, _):
+            en = ExpertNode(node, expert, task.obs_dim)
+            logging.getLogger("sim_bridge.expert").info("expert %s up", expert.name)
+            while True:
+                time.sleep(0.5)
+    except Stop:
+        logging.getLogger("sim_bridge.expert").info(
+            "expert answered %d observations, rejected %d", en.answered, en.rejected
+        )
+        return 0
+
+
+def rollout_expert(task_name: str, seed: int) -> tuple[float, int, float]:
+    """One episode of the expert alone: (return, length, final distance or nan)."""
+    from .experts import make_expert
+    from .tasks import make_task
+
+    task = make_task(task_name)
+    expert = make_expert(task_name)
+    obs = task.reset(seed)
+    expert.reset()
+    ret, n = 0.0, 0
+    for _ in range(task.max_steps):
+        res = task.step(expert.act(obs))
+        obs, ret, n = res.observation, ret + res.reward, n + 1
+        if res.terminated:
+            break
+    dist = float(task.distance()) if hasattr(task, "distance") else float("nan")
+    return ret, n, dist
+
+
+def _eval_expert(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    rets, lens, dists = [], [], []
+    for s in range(args.first_seed, args.first_seed + args.seeds):
+        r, n, d = rollout_expert(args.task, s)
+        rets.append(r), lens.append(n), dists.append(d)
+    wall = time.perf_counter() - t0
+    rets_a = np.array(rets)
+    print(f"task {args.task}, {args.seeds} seeds from {args.first_seed}: return "
+          f"{rets_a.mean():.3f} +- {rets_a.std():.3f} (min {rets_a.min():.3f}, max {rets_a.max():.3f}), "
+          f"mean length {np.mean(lens):.1f}, {1e3 * wall / sum(lens):.3f} ms per step")
+    if not np.all(np.isnan(dists)):
+        print(f"final distance: max {np.nanmax(dists) * 100:.2f} cm, mean {np.nanmean(dists) * 100:.2f} cm")
+    return 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    from .experts import make_expert
+    from .render import OffscreenRenderer, save_frames
+    from .tasks import make_task
+
+    task = make_task(args.task)
+    expert = make_expert(args.task)
+    renderer = OffscreenRenderer(task)
+    obs = task.reset(args.seed)
+    frames = [renderer.frame()]
+    for _ in range(task.max_steps):
+        res = task.step(expert.act(obs))
+        obs = res.observation
+        frames.append(renderer.frame())
+        if res.terminated:
+            break
+    path = save_frames(frames, args.out, fps=1.0 / task.dt)
+    print(f"wrote {path} ({len(frames)} frames)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,67 @@
+"""Per-episode metrics, written as CSV one row per episode (flushed, so a cut-off run keeps its rows)."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import IO
+
+
+@dataclass
+class EpisodeMetrics:
+    episode: int
+    seed: int
+    episode_return: float
+    length: int
+    terminated: bool
+    # Counted from the arbiter's `decision` topic (one Decision per step).
+    decisions: int = 0
+    novice_steps: int = 0
+    expert_steps: int = 0
+    fallbacks: int = 0
+    queries: int = 0
+    # The model version that gated this episode's steps (from the decisions; the largest seen),
+    # and the version the arbiter announced after processing the episode's END.
+    model_version: int = 0
+    model_version_after: int = 0
+    # Seen by the bridge on `command`: messages for this episode, steps with more than one,
+    # steps with none (lockstep), commands that came after their step was taken (real time).
+    commands: int = 0
+    duplicate_commands: int = 0
+    missing_commands: int = 0
+    late_commands: int = 0
+    invalid_commands: int = 0
+    wall_s: float = 0.0
+
+    @property
+    def expert_share(self) -> float:
+        return self.expert_steps / self.length if self.length else 0.0
+
+
+COLUMNS = [f.name for f in fields(EpisodeMetrics)]
+
+
+class MetricsWriter:
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[str] = path.open("w", newline="")
+        self._csv = csv.DictWriter(self._file, fieldnames=COLUMNS)
+        self._csv.writeheader()
+        self._file.flush()
+
+    def write(self, m: EpisodeMetrics) -> None:
+        row = asdict(m)
+        row["episode_return"] = f"{m.episode_return:.6f}"
+        row["wall_s"] = f"{m.wall_s:.3f}"
+        row["terminated"] = int(m.terminated)
+        self._csv.writerow(row)
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def read_metrics(path: Path) -> list[dict[str, float]]:
+    with path.open(newline="") as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
