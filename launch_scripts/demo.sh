@@ -1,0 +1,172 @@
+#!/usr/bin/env bash
+# The whole loop on one machine: MuJoCo sim + expert + novice + arbiter, in an isolated network
+# namespace, with per-episode progress, a summary, and a run directory with the MCAP and the CSV.
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+SELF="$ROOT/launch_scripts/demo.sh"
+
+usage() {
+    cat <<'EOF'
+Usage: launch_scripts/demo.sh [options]
+
+Runs the BAgger loop: the MuJoCo task (sim_bridge sim), its expert (sim_bridge expert), the novice
+(bagger novice) and the arbiter (bagger arbiter), all ROS 2 nodes on DDS, inside a fresh network
+namespace that has only loopback. Sets everything up first (launch_scripts/setup.sh: fast when
+nothing changed). Prints one line per episode and a summary; leaves runs/<timestamp>/ with
+metrics.csv (per episode), record/ (the arbiter's MCAP: queries), and every node's log.
+
+Options:
+  --task reacher|hopper   the task (default reacher)
+  --episodes N            episodes to run (default 20)
+  --realtime              real-time mode (fixed control rate) instead of lockstep
+  --seed S                episode e is reset with seed S + e (default 0)
+  --params FILE           arbiter params file (default config/<task>.yaml)
+  --out DIR               run directory (default runs/<timestamp>)
+  --video EPISODES        render these episodes (comma-separated, e.g. 0,19) to DIR/video/
+  --no-isolate            run in the current network namespace (DDS then uses every interface)
+  --no-setup              skip launch_scripts/setup.sh
+  -h, --help              show this help
+
+Any arguments after `--` are added to the arbiter's --ros-args (e.g. -- -p tau:=0.1).
+EOF
+}
+
+TASK=reacher
+EPISODES=20
+MODE=lockstep
+SEED=0
+PARAMS=""
+OUT=""
+VIDEO=""
+ISOLATE=1
+SETUP=1
+EXTRA=()
+ORIG_ARGS=("$@")
+while [[ $# -gt 0 ]]; do
+    case "$1" in
+        --task) TASK="${2:?--task needs a value}"; shift ;;
+        --episodes) EPISODES="${2:?--episodes needs a value}"; shift ;;
+        --realtime) MODE=realtime ;;
+        --seed) SEED="${2:?--seed needs a value}"; shift ;;
+        --params) PARAMS="${2:?--params needs a file}"; shift ;;
+        --out) OUT="${2:?--out needs a directory}"; shift ;;
+        --video) VIDEO="${2:?--video needs episode numbers}"; shift ;;
+        --no-isolate) ISOLATE=0 ;;
+        --no-setup) SETUP=0 ;;
+        --_inside) ISOLATE=0; SETUP=0 ;;  # internal: re-executed inside isolated.sh
+        -h|--help) usage; exit 0 ;;
+        --) shift; EXTRA=("$@"); break ;;
+        *) echo "demo.sh: unknown option '$1' (see --help)" >&2; exit 2 ;;
+    esac
+    shift
+done
+case "$TASK" in reacher|hopper) ;; *) echo "demo.sh: --task must be reacher or hopper" >&2; exit 2 ;; esac
+[[ "$EPISODES" =~ ^[0-9]+$ && "$EPISODES" -gt 0 ]] || { echo "demo.sh: --episodes must be a positive integer" >&2; exit 2; }
+
+# Set-up needs the package registries, so it runs before entering the namespace.
+if [[ $SETUP -eq 1 ]]; then
+    "$ROOT/launch_scripts/setup.sh" -q
+fi
+if [[ $ISOLATE -eq 1 ]]; then
+    exec "$ROOT/launch_scripts/isolated.sh" "$SELF" --_inside "${ORIG_ARGS[@]}"
+fi
+
+PY="$ROOT/.venv/bin/python"
+BAGGER="$ROOT/target/release/bagger"
+[[ -x "$PY" ]] || { echo "demo.sh: $PY missing: run launch_scripts/setup.sh" >&2; exit 1; }
+[[ -x "$BAGGER" ]] || { echo "demo.sh: $BAGGER missing: run launch_scripts/setup.sh" >&2; exit 1; }
+"$PY" -c 'import bagger_msgs.msg, sim_bridge' 2>/dev/null \
+    || { echo "demo.sh: bagger_msgs / sim_bridge not importable: run launch_scripts/setup.sh" >&2; exit 1; }
+[[ -n "$PARAMS" ]] || PARAMS="$ROOT/config/$TASK.yaml"
+[[ -f "$PARAMS" ]] || { echo "demo.sh: params file $PARAMS not found" >&2; exit 1; }
+
+[[ -n "$OUT" ]] || OUT="$ROOT/runs/$(date +%Y%m%d-%H%M%S)-$TASK"
+mkdir -p "$OUT/record"
+OUT="$(cd "$OUT" && pwd)"
+export ROS_LOG_DIR="$OUT/ros-log"
+export HOME="${HOME:-$OUT}"
+export PYTHONUNBUFFERED=1
+
+read -r OBS_DIM ACT_DIM < <("$PY" -c "
+from sim_bridge.tasks import make_task
+t = make_task('$TASK'); print(t.obs_dim, t.act_dim)")
+
+PIDS=()
+NAMES=()
+cleanup() {
+    local i pid
+    trap - EXIT INT TERM
+    for i in "${!PIDS[@]}"; do
+        pid="${PIDS[$i]}"
+        kill -TERM "$pid" 2>/dev/null || true
+    done
+    for i in "${!PIDS[@]}"; do
+        pid="${PIDS[$i]}"
+        for _ in $(seq 50); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
+        if kill -0 "$pid" 2>/dev/null; then
+            echo "[demo] ${NAMES[$i]} (pid $pid) did not stop on TERM: killing" >&2
+            kill -KILL "$pid" 2>/dev/null || true
+        fi
+        wait "$pid" 2>/dev/null || true
+    done
+}
+trap cleanup EXIT
+trap 'echo "[demo] interrupted" >&2; exit 130' INT TERM
+
+spawn() { # NAME CMD... : start CMD in the background, its output in $OUT/NAME.log
+    local name="$1"; shift
+    "$@" >"$OUT/$name.log" 2>&1 &
+    PIDS+=("$!")
+    NAMES+=("$name")
+}
+
+ROS=(--ros-args --params-file "$PARAMS" -p "mode:=$MODE" -p "seed:=$SEED"
+     -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM")
+echo "[demo] $TASK, $EPISODES episodes, $MODE; run directory $OUT"
+spawn arbiter "$BAGGER" arbiter --record-dir "$OUT/record" "${ROS[@]}" "${EXTRA[@]}"
+spawn novice "$BAGGER" novice "${ROS[@]}"
+spawn expert "$PY" -m sim_bridge expert --task "$TASK"
+
+SIM=("$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode "$MODE" --seed "$SEED"
+     --csv "$OUT/metrics.csv")
+[[ -n "$VIDEO" ]] && SIM+=(--video-dir "$OUT/video" --video-episodes "$VIDEO")
+set +e
+"${SIM[@]}" 2>&1 | tee "$OUT/sim.log" | grep --line-buffered -E 'episode [0-9]+:|ERROR|summary|rendered' \
+    | sed -u -E 's/^[0-9:]+ sim_bridge INFO //'
+SIM_RC=${PIPESTATUS[0]}
+set -e
+
+for i in "${!PIDS[@]}"; do
+    if ! kill -0 "${PIDS[$i]}" 2>/dev/null; then
+        echo "[demo] ${NAMES[$i]} exited early; the end of $OUT/${NAMES[$i]}.log:" >&2
+        tail -n 15 "$OUT/${NAMES[$i]}.log" >&2
+    fi
+done
+
+if [[ -f "$OUT/metrics.csv" ]]; then
+    "$PY" - "$OUT" <<'EOF' | tee "$OUT/summary.txt"
+import csv, pathlib, sys
+out = pathlib.Path(sys.argv[1])
+rows = list(csv.DictReader((out / "metrics.csv").open()))
+if not rows:
+    print("[demo] no episode finished"); sys.exit(0)
+steps = sum(int(r["length"]) for r in rows)
+queries = sum(int(r["queries"]) for r in rows)
+expert = sum(int(r["expert_steps"]) for r in rows)
+fallbacks = sum(int(r["fallbacks"]) for r in rows)
+late = sum(int(r["late_commands"]) for r in rows)
+rets = [float(r["episode_return"]) for r in rows]
+mean = sum(rets) / len(rets)
+half = rets[len(rets) // 2:]
+bags = sorted(out.joinpath("record").rglob("*.mcap"))
+print(f"[demo] summary: {len(rows)} episodes, {steps} steps")
+print(f"[demo]   queries {queries}, expert share {expert / steps:.1%}, fallbacks {fallbacks}, late commands {late}")
+print(f"[demo]   mean return {mean:.3f} (last half {sum(half) / len(half):.3f}), cumulative {sum(rets):.2f}")
+print(f"[demo]   model version {rows[-1]['model_version_after']} after the last episode")
+print(f"[demo]   metrics: {out / 'metrics.csv'}")
+for b in bags:
+    print(f"[demo]   recording: {b} ({b.stat().st_size} bytes)")
+EOF
+fi
+exit "$SIM_RC"

@@ -1,0 +1,195 @@
+"""End to end: five Reacher episodes in lockstep through the real nodes on real DDS.
+
+sim_bridge sim + sim_bridge expert + `bagger novice` + `bagger arbiter` (the release binary that
+launch_scripts/setup.sh builds), in one namespace, with this test listening on `command` and
+`decision` as one more participant. Checks:
+  * every step got exactly one command, and one decision;
+  * the queries recorded in the arbiter's MCAP are exactly the EXPERT decisions with query=true;
+  * the model version rises after each episode, and the steps of episode e+1 are gated by the
+    version announced after episode e;
+  * the arbiter's returns are no worse than the expert's alone on the same seeds by more than
+    RETURN_MARGIN per episode (the expert scores about -3.4 per episode, random torques -42.6).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+import rclpy
+from bagger_msgs.msg import Command, Decision
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from conftest import ROOT
+from sim_bridge.__main__ import rollout_expert
+from sim_bridge.bags import mcap_files, read_queries
+from sim_bridge.metrics import read_metrics
+from sim_bridge.ros_common import QOS_COMMAND, QOS_DECISION
+
+EPISODES = 5
+SEED = 100
+RETURN_MARGIN = 2.0  # per episode, against the expert alone on the same seed
+NS = "/e2e_reacher"
+BAGGER = ROOT / "target" / "release" / "bagger"
+PARAMS = ROOT / "config" / "reacher.yaml"
+
+
+def arbiter_available() -> str | None:
+    """None when the release binary has a working arbiter; else why not."""
+    if not BAGGER.is_file():
+        return f"{BAGGER} missing: run launch_scripts/setup.sh"
+    out = subprocess.run([str(BAGGER), "arbiter", "--help"], capture_output=True, text=True)
+    if out.returncode != 0 or "--record-dir" not in out.stdout:
+        return "this build's `bagger arbiter` has no --record-dir: the arbiter node is not merged yet"
+    return None
+
+
+class Listener:
+    """One more participant: records every Command and Decision the arbiter publishes."""
+
+    def __init__(self) -> None:
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, args=["e2e", "--ros-args", "-r", f"__ns:={NS}"])
+        self.node = Node("e2e_listener", context=self.ctx)
+        self.commands: Counter = Counter()
+        self.decisions: list[Decision] = []
+        self._lock = threading.Lock()
+        self.sub_cmd = self.node.create_subscription(Command, "command", self._on_cmd, QOS_COMMAND)
+        self.sub_dec = self.node.create_subscription(Decision, "decision", self._on_dec, QOS_DECISION)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        threading.Thread(target=self.executor.spin, daemon=True).start()
+
+    def _on_cmd(self, m: Command) -> None:
+        with self._lock:
+            self.commands[(m.episode, m.step)] += 1
+
+    def _on_dec(self, m: Decision) -> None:
+        with self._lock:
+            self.decisions.append(m)
+
+    def wait_for_arbiter(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.sub_cmd.get_publisher_count() >= 1 and self.sub_dec.get_publisher_count() >= 1:
+                return True
+            time.sleep(0.05)
+        return False
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
+def spawn(cmd: list[str], log: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1", RUST_LOG=os.environ.get("RUST_LOG", "info"))
+    return subprocess.Popen([str(c) for c in cmd], stdout=log.open("w"), stderr=subprocess.STDOUT,
+                            env=env, cwd=ROOT)
+
+
+def stop(p: subprocess.Popen) -> int | None:
+    if p.poll() is None:
+        p.terminate()
+        try:
+            return p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            return None
+    return p.returncode
+
+
+def logs(tmp: Path) -> str:
+    return "\n".join(f"--- {p.name}\n{p.read_text()[-2500:]}" for p in sorted(tmp.glob("*.log")))
+
+
+@pytest.fixture
+def loop(isolated_dds, tmp_path: Path):
+    why = arbiter_available()
+    if why:
+        pytest.skip(why)
+    ros = ["--ros-args", "-r", f"__ns:={NS}", "-p", "mode:=lockstep", "-p", "seed:=0",
+           "-p", "obs_dim:=10", "-p", "act_dim:=2"]
+    if PARAMS.is_file():
+        ros += ["--params-file", str(PARAMS)]
+    record = tmp_path / "record"
+    record.mkdir()
+    procs = [
+        spawn([BAGGER, "arbiter", "--record-dir", record, *ros], tmp_path / "arbiter.log"),
+        spawn([BAGGER, "novice", *ros], tmp_path / "novice.log"),
+        spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "reacher",
+               "--ros-args", "-r", f"__ns:={NS}"], tmp_path / "expert.log"),
+    ]
+    listener = Listener()
+    try:
+        yield tmp_path, record, listener, procs
+    finally:
+        listener.close()
+        for p in procs:
+            stop(p)
+
+
+def test_five_reacher_episodes_through_the_real_nodes(loop) -> None:
+    tmp, record, listener, procs = loop
+    assert listener.wait_for_arbiter(60), "the arbiter never published command/decision\n" + logs(tmp)
+    csv = tmp / "metrics.csv"
+    sim = spawn([sys.executable, "-m", "sim_bridge", "sim", "--task", "reacher",
+                 "--episodes", str(EPISODES), "--seed", str(SEED), "--first-episode", "0",
+                 "--subscribers", "4", "--csv", csv, "--ros-args", "-r", f"__ns:={NS}"],
+                tmp / "sim.log")
+    try:
+        rc = sim.wait(timeout=300)
+    except subprocess.TimeoutExpired:
+        stop(sim)
+        pytest.fail("the loop did not finish 5 episodes in 300 s\n" + logs(tmp))
+    assert rc == 0, logs(tmp)
+    for p in procs:
+        assert p.poll() is None, f"{p.args[:2]} died during the run\n" + logs(tmp)
+    # Stop the arbiter first: its recording is complete on disk before it exits.
+    stop(procs[0])
+
+    rows = read_metrics(csv)
+    assert [int(r["episode"]) for r in rows] == list(range(EPISODES))
+
+    # Every step got exactly one command (seen by the sim and by this listener) and one decision.
+    steps = [(int(r["episode"]), k) for r in rows for k in range(int(r["length"]))]
+    assert all(r["length"] == 50 for r in rows)
+    for r in rows:
+        assert r["commands"] == r["length"] and r["duplicate_commands"] == 0, r
+        assert r["missing_commands"] == 0 and r["invalid_commands"] == 0, r
+        assert r["decisions"] == r["length"], r
+    assert sorted(listener.commands) == sorted(steps)
+    assert set(listener.commands.values()) == {1}
+    per_step = Counter((d.episode, d.step) for d in listener.decisions)
+    assert sorted(per_step) == sorted(steps) and set(per_step.values()) == {1}
+
+    # Queries on disk == EXPERT decisions with query=true, step for step.
+    bags = mcap_files(record)
+    assert bags, f"no MCAP under {record}\n" + logs(tmp)
+    on_disk = Counter((q.episode, q.step) for q in read_queries(bags))
+    acknowledged = Counter((d.episode, d.step) for d in listener.decisions
+                           if d.query and d.source == Decision.SOURCE_EXPERT)
+    assert sum(acknowledged.values()) > 0, "no queries at all: the first episode has no model"
+    assert on_disk == acknowledged
+    assert all(not d.query for d in listener.decisions if d.source != Decision.SOURCE_EXPERT)
+    assert sum(r["queries"] for r in rows) == sum(acknowledged.values())
+
+    # The model version rises after each episode and gates the next one.
+    after = [int(r["model_version_after"]) for r in rows]
+    assert all(b > a for a, b in zip(after, after[1:])) and after[0] >= 1, after
+    for e in range(1, EPISODES):
+        versions = {d.model_version for d in listener.decisions if d.episode == e}
+        assert versions == {after[e - 1]}, (e, versions, after)
+
+    # Safety in return: no worse than the expert alone by more than the margin.
+    for r in rows:
+        expert_return, _, _ = rollout_expert("reacher", int(r["seed"]))
+        assert r["episode_return"] >= expert_return - RETURN_MARGIN, (r, expert_return)
