@@ -78,7 +78,13 @@ class Listener:
     def wait_for_arbiter(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if self.sub_cmd.get_publisher_count() >= 1 and self.sub_dec.get_publisher_count() >= 1:
+            n = self.node
+            if (self.sub_cmd.get_publisher_count() >= 1 and self.sub_dec.get_publisher_count() >= 1
+                    # the graph: expert and novice publish, the arbiter listens to both
+                    and n.count_publishers(f"{NS}/expert/command") >= 1
+                    and n.count_publishers(f"{NS}/novice/command") >= 1
+                    and n.count_subscribers(f"{NS}/expert/command") >= 1
+                    and n.count_subscribers(f"{NS}/novice/command") >= 1):
                 return True
             time.sleep(0.05)
         return False

@@ -40,7 +40,7 @@ class ScriptedArbiter:
         self.pub_cmd = n.create_publisher(Command, "command", QOS_COMMAND)
         self.pub_dec = n.create_publisher(Decision, "decision", QOS_DECISION)
         self.pub_status = n.create_publisher(ArbiterStatus, "arbiter/status", QOS_STATUS)
-        n.create_subscription(Command, "expert/command", self._on_expert, QOS_COMMAND)
+        self.sub_expert = n.create_subscription(Command, "expert/command", self._on_expert, QOS_COMMAND)
         n.create_subscription(Observation, "observation", self._on_obs, QOS_OBSERVATION)
         n.create_subscription(EpisodeEvent, "episode", self._on_episode, QOS_EPISODE)
         self.status_delay_s = status_delay_s
@@ -91,6 +91,12 @@ class ScriptedArbiter:
 
         threading.Timer(self.status_delay_s, announce).start()
 
+    def wait_for_expert(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while self.sub_expert.get_publisher_count() < 1:
+            assert time.monotonic() < deadline, "the expert node never matched expert/command"
+            time.sleep(0.02)
+
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
@@ -117,12 +123,17 @@ def run_loop(tmp_path: Path, ns: str, sim_args: list[str], peer: ScriptedArbiter
     ros = ["--ros-args", "-r", f"__ns:={ns}"]
     csv = tmp_path / "metrics.csv"
     expert = start([py, "-m", "sim_bridge", "expert", "--task", "reacher", *ros], tmp_path / "expert.log")
-    sim = start([py, "-m", "sim_bridge", "sim", "--task", "reacher", "--subscribers", "2",
-                 "--csv", str(csv), "--startup-timeout", "30", *sim_args, *ros], tmp_path / "sim.log")
+    sim = None
     try:
+        # Real time waits for nothing: the expert -> arbiter link must be up before the first step.
+        peer.wait_for_expert(30)
+        sim = start([py, "-m", "sim_bridge", "sim", "--task", "reacher", "--subscribers", "2",
+                     "--csv", str(csv), "--startup-timeout", "30", *sim_args, *ros],
+                    tmp_path / "sim.log")
         rc = sim.wait(timeout=120)
     finally:
-        stop(sim)
+        if sim is not None:
+            stop(sim)
         stop(expert)
         peer.close()
     assert rc == 0, (tmp_path / "sim.log").read_text()[-3000:]
