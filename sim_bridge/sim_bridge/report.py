@@ -1,0 +1,203 @@
+"""Turns an experiment directory (launch_scripts/experiment.sh) into Table I and Figures 1-2.
+
+    python -m sim_bridge.report RUNS_DIR [--out DIR]
+
+RUNS_DIR/<config>/seed-<s>/metrics.csv is one run (one row per episode, sim_bridge.metrics).
+Writes to RUNS_DIR/report/ (or --out): table.md (Table I as Markdown: queries and cumulative
+reward per configuration, mean +- std over seeds, with the expert's own return), fig1_reward.png
+(reward per episode, mean and a min-max band, expert level), fig2_expert_share.png (share of
+steps under expert control per episode), summary.json (the same numbers, machine-readable).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ORDER = ["dagger", "safe_dagger", "bagger"]
+REFERENCE = "expert_only"
+
+
+@dataclass
+class Run:
+    seed: int
+    returns: list[float]
+    expert_share: list[float]
+    queries: list[int]
+    fallbacks: int
+    wall_s: float
+
+    @property
+    def total_queries(self) -> int:
+        return sum(self.queries)
+
+    @property
+    def cumulative(self) -> float:
+        return sum(self.returns)
+
+
+@dataclass
+class Config:
+    name: str
+    runs: list[Run] = field(default_factory=list)
+
+
+def _mean_std(xs: list[float]) -> tuple[float, float]:
+    if not xs:
+        return math.nan, math.nan
+    m = sum(xs) / len(xs)
+    if len(xs) < 2:
+        return m, 0.0
+    return m, math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
+
+
+def load(root: Path) -> dict[str, Config]:
+    configs: dict[str, Config] = {}
+    for csv_path in sorted(root.glob("*/seed-*/metrics.csv")):
+        name = csv_path.parent.parent.name
+        seed = int(csv_path.parent.name.removeprefix("seed-"))
+        with csv_path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        if not rows:
+            continue
+        run = Run(
+            seed=seed,
+            returns=[float(r["episode_return"]) for r in rows],
+            expert_share=[int(r["expert_steps"]) / max(int(r["length"]), 1) for r in rows],
+            queries=[int(r["queries"]) for r in rows],
+            fallbacks=sum(int(r["fallbacks"]) for r in rows),
+            wall_s=sum(float(r["wall_s"]) for r in rows),
+        )
+        configs.setdefault(name, Config(name)).runs.append(run)
+    return configs
+
+
+def _ordered(configs: dict[str, Config]) -> list[Config]:
+    names = [n for n in ORDER if n in configs]
+    names += sorted(n for n in configs if n not in ORDER and n != REFERENCE)
+    return [configs[n] for n in names]
+
+
+def _per_episode(runs: list[Run], attr: str) -> tuple[list[float], list[float], list[float]]:
+    n = min(len(getattr(r, attr)) for r in runs)
+    mean, lo, hi = [], [], []
+    for e in range(n):
+        vals = [getattr(r, attr)[e] for r in runs]
+        mean.append(sum(vals) / len(vals))
+        lo.append(min(vals))
+        hi.append(max(vals))
+    return mean, lo, hi
+
+
+def summarise(configs: dict[str, Config]) -> dict:
+    ref = configs.get(REFERENCE)
+    expert_ep = _mean_std([x for r in ref.runs for x in r.returns])[0] if ref else math.nan
+    out: dict = {"expert_return_per_episode": expert_ep, "configs": {}}
+    dagger = configs.get("dagger")
+    dagger_q = _mean_std([r.total_queries for r in dagger.runs])[0] if dagger else math.nan
+    for c in _ordered(configs):
+        q = _mean_std([float(r.total_queries) for r in c.runs])
+        cum = _mean_std([r.cumulative for r in c.runs])
+        mean_ep, _, _ = _per_episode(c.runs, "returns")
+        # Safety: the episodes whose mean return is worse than twice the expert's cost.
+        unsafe = [e for e, v in enumerate(mean_ep) if expert_ep < 0 and v < 2 * expert_ep]
+        out["configs"][c.name] = {
+            "seeds": len(c.runs),
+            "episodes": len(mean_ep),
+            "queries_mean": q[0],
+            "queries_std": q[1],
+            "queries_vs_dagger": q[0] / dagger_q if dagger_q and not math.isnan(dagger_q) else None,
+            "cumulative_reward_mean": cum[0],
+            "cumulative_reward_std": cum[1],
+            "fallbacks": sum(r.fallbacks for r in c.runs),
+            "episodes_worse_than_2x_expert_cost": unsafe,
+            "first_episode_return_mean": mean_ep[0] if mean_ep else math.nan,
+        }
+    return out
+
+
+def table_markdown(summary: dict) -> str:
+    lines = [
+        "| configuration | seeds | episodes | queries (mean +- std) | queries / DAgger's | cumulative reward (mean +- std) | episodes worse than 2x expert cost |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, s in summary["configs"].items():
+        ratio = s["queries_vs_dagger"]
+        lines.append(
+            f"| {name} | {s['seeds']} | {s['episodes']} | {s['queries_mean']:.0f} +- {s['queries_std']:.0f} "
+            f"| {'%.1f%%' % (100 * ratio) if ratio is not None else '-'} "
+            f"| {s['cumulative_reward_mean']:.1f} +- {s['cumulative_reward_std']:.1f} "
+            f"| {len(s['episodes_worse_than_2x_expert_cost'])} |"
+        )
+    e = summary["expert_return_per_episode"]
+    if not math.isnan(e):
+        lines.append("")
+        lines.append(f"Expert alone (gate expert_only, same seeds and targets): {e:.2f} per episode.")
+    return "\n".join(lines) + "\n"
+
+
+def plot(configs: dict[str, Config], summary: dict, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for attr, fname, ylabel, title in [
+        ("returns", "fig1_reward.png", "reward per episode", "Figure 1: reward per training episode"),
+        ("expert_share", "fig2_expert_share.png", "share of steps under expert control",
+         "Figure 2: expert share per episode"),
+    ]:
+        fig, ax = plt.subplots(figsize=(8, 4.5), dpi=120)
+        for c in _ordered(configs):
+            mean, lo, hi = _per_episode(c.runs, attr)
+            xs = list(range(1, len(mean) + 1))
+            (line,) = ax.plot(xs, mean, label=f"{c.name} ({len(c.runs)} seeds)", lw=1.6)
+            ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.18, lw=0)
+        e = summary["expert_return_per_episode"]
+        if attr == "returns" and not math.isnan(e):
+            ax.axhline(e, color="k", ls="--", lw=1, label=f"expert ({e:.2f})")
+            ax.axhline(2 * e, color="grey", ls=":", lw=1, label="2x expert cost")
+        ax.set_xlabel("episode")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title + " (mean, band = min..max over seeds)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        p = out / fname
+        fig.savefig(p)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sim_bridge.report", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", type=Path, help="experiment directory (launch_scripts/experiment.sh --out)")
+    ap.add_argument("--out", type=Path, help="report directory (default RUNS/report)")
+    args = ap.parse_args(argv)
+    configs = load(args.runs)
+    if not configs:
+        print(f"report: no */seed-*/metrics.csv with rows under {args.runs}", file=sys.stderr)
+        return 1
+    out = args.out or args.runs / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarise(configs)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    table = table_markdown(summary)
+    (out / "table.md").write_text(table)
+    figs = plot(configs, summary, out)
+    print(table, end="")
+    for p in [out / "table.md", out / "summary.json", *figs]:
+        print(f"report: wrote {p}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,52 @@
+"""The report step: Table I and the figures from an experiment directory."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+from sim_bridge.metrics import COLUMNS
+from sim_bridge.report import main
+
+
+def _write_run(path: Path, returns: list[float], queries: list[int], expert: list[int]) -> None:
+    path.mkdir(parents=True)
+    with (path / "metrics.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        for e, (r, q, x) in enumerate(zip(returns, queries, expert)):
+            row = {c: 0 for c in COLUMNS}
+            row.update(episode=e, episode_return=r, length=50, queries=q, expert_steps=x, wall_s=0.1)
+            w.writerow(row)
+
+
+def test_table_and_figures(tmp_path: Path) -> None:
+    _write_run(tmp_path / "expert_only/seed-0", [-3.0, -4.0], [0, 0], [50, 50])
+    _write_run(tmp_path / "expert_only/seed-1", [-3.0, -2.0], [0, 0], [50, 50])
+    _write_run(tmp_path / "dagger/seed-0", [-20.0, -10.0], [50, 50], [40, 20])
+    _write_run(tmp_path / "dagger/seed-1", [-30.0, -10.0], [50, 50], [40, 20])
+    _write_run(tmp_path / "bagger/seed-0", [-3.0, -5.0], [50, 10], [50, 10])
+    _write_run(tmp_path / "bagger/seed-1", [-3.0, -7.0], [50, 30], [50, 30])
+    assert main([str(tmp_path)]) == 0
+    out = tmp_path / "report"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["expert_return_per_episode"] == -3.0
+    b, d = s["configs"]["bagger"], s["configs"]["dagger"]
+    assert b["queries_mean"] == 70 and d["queries_mean"] == 100
+    assert abs(b["queries_vs_dagger"] - 0.7) < 1e-12
+    assert b["cumulative_reward_mean"] == -9.0 and abs(b["cumulative_reward_std"] - 1.4142135) < 1e-6
+    # bagger's mean episode 2 (-6) is exactly 2x the expert's cost: not worse; dagger's are.
+    assert b["episodes_worse_than_2x_expert_cost"] == []
+    assert d["episodes_worse_than_2x_expert_cost"] == [0, 1]
+    table = (out / "table.md").read_text()
+    assert table.index("| dagger") < table.index("| bagger")
+    assert "70.0%" in table
+    for fig in ("fig1_reward.png", "fig2_expert_share.png"):
+        data = (out / fig).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_empty_directory_is_a_clear_error(tmp_path: Path, capsys) -> None:
+    assert main([str(tmp_path)]) == 1
+    assert "no */seed-*/metrics.csv" in capsys.readouterr().err
