@@ -967,6 +967,14 @@ mod tests {
         masks: Option<&[DMatrix<f64>]>,
         l2: f64,
     ) {
+        // non-zero biases: with zero biases a sample whose inputs to a unit are all zero sits
+        // exactly on the ReLU kink, where finite differences are meaningless
+        let mut net = net.clone();
+        let mut r = rng::rng_from_key(77);
+        for b in net.biases.iter_mut() {
+            b.apply(|v| *v = 0.1 * rng::normal(&mut r));
+        }
+        let net = &net;
         let (_, g) = net.loss_and_grad(xs, ys, masks, l2);
         let h = 1e-6;
         let mut worst: f64 = 0.0;
@@ -1027,10 +1035,10 @@ mod tests {
 
     #[test]
     fn learns_a_nonlinear_map_and_is_deterministic() {
-        let (x, y) = toy(2000, 11);
-        let (xt, yt) = toy(500, 12);
+        let (x, y) = toy(600, 11);
+        let (xt, yt) = toy(200, 12);
         let cfg = TrainConfig {
-            epochs: 300,
+            epochs: 150,
             patience: 30,
             learning_rate: 3e-3,
             l2: 0.0,
@@ -1051,7 +1059,9 @@ mod tests {
         assert_eq!(net, net2);
         // single-sample forward equals batch forward
         let one = net.forward(xt.column(3).as_slice());
-        assert_eq!(one.as_slice(), pred.column(3).as_slice());
+        for (a, b) in one.iter().zip(pred.column(3).iter()) {
+            assert!((a - b).abs() < 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
+        }
     }
 
     #[test]

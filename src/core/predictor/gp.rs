@@ -594,7 +594,6 @@ impl ExactGp {
     }
 }
 
-
 impl ErrorPredictor for ExactGp {
     fn input_dim(&self) -> usize {
         self.xs.nrows()
@@ -898,4 +897,3 @@ impl ErrorPredictor for SparseGp {
         })
     }
 }
-

@@ -1,0 +1,234 @@
+//! Error predictors: uncertainty grows away from the data, the UCB covers held-out errors at
+//! about the normal rate, the sparse GP with every point inducing equals the exact GP, and
+//! MC-dropout estimates are reproducible from their key.
+
+use bagger::core::predictor::{
+    Ensemble, EnsembleConfig, ErrorPredictor, ExactGp, GpConfig, McDropout, McDropoutConfig,
+    SparseGp,
+};
+use bagger::core::rng;
+use nalgebra::DMatrix;
+
+/// y = 0.3 + 0.2 sin(2 x_0) + 0.1 x_1 (if d > 1) + N(0, noise^2); x ~ U(-1, 1)^d.
+fn data(d: usize, n: usize, noise: f64, seed: u64) -> (DMatrix<f64>, Vec<f64>) {
+    let mut r = rng::rng_from_key(seed);
+    let x = DMatrix::from_fn(d, n, |_, _| rng::uniform(&mut r) * 2.0 - 1.0);
+    let y = (0..n)
+        .map(|j| {
+            let c = x.column(j);
+            0.3 + 0.2 * (2.0 * c[0]).sin()
+                + if d > 1 { 0.1 * c[1] } else { 0.0 }
+                + noise * rng::normal(&mut r)
+        })
+        .collect();
+    (x, y)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[v.len() / 2]
+}
+
+/// Median sigma at held-out points inside the data, and at points at distance `far` outside.
+fn near_far(p: &dyn ErrorPredictor, d: usize, far: f64) -> (f64, f64) {
+    let (xt, _) = data(d, 100, 0.0, 99);
+    let near: Vec<f64> = (0..100)
+        .map(|j| p.predict(xt.column(j).as_slice(), j as u64).sigma)
+        .collect();
+    let mut r = rng::rng_from_key(5);
+    let farv: Vec<f64> = (0..50)
+        .map(|j| {
+            let mut v: Vec<f64> = (0..d).map(|_| rng::normal(&mut r)).collect();
+            let norm = v.iter().map(|a| a * a).sum::<f64>().sqrt();
+            v.iter_mut().for_each(|a| *a *= far / norm);
+            p.predict(&v, 1000 + j).sigma
+        })
+        .collect();
+    (median(near), median(farv))
+}
+
+/// Fractions of held-out points with y <= mu + 2 sigma, and with |y - mu| <= 2 sigma.
+fn coverage(p: &dyn ErrorPredictor, d: usize, noise: f64) -> (f64, f64) {
+    let (xt, yt) = data(d, 1000, noise, 1234);
+    let (mut one, mut two) = (0, 0);
+    for (j, y) in yt.iter().enumerate() {
+        let e = p.predict(xt.column(j).as_slice(), j as u64);
+        one += usize::from(*y <= e.ucb(2.0));
+        two += usize::from((y - e.mu).abs() <= 2.0 * e.sigma);
+    }
+    (one as f64 / 1000.0, two as f64 / 1000.0)
+}
+
+fn quick_mc() -> McDropoutConfig {
+    let mut c = McDropoutConfig::default();
+    c.hidden = vec![32, 32];
+    c.train.epochs = 150;
+    c.train.patience = 20;
+    c
+}
+
+fn quick_gp() -> GpConfig {
+    GpConfig {
+        restarts: 1,
+        ..GpConfig::default()
+    }
+}
+
+#[test]
+fn mc_dropout_sigma_grows_away_from_data_and_ucb_covers() {
+    for d in [1usize, 5] {
+        let (x, y) = data(d, 600, 0.05, 1 + d as u64);
+        let p = McDropout::fit(&quick_mc(), &x, &y, 3).unwrap();
+        let (near, far) = near_far(&p, d, 6.0);
+        assert!(far > 2.5 * near, "d={d}: sigma near {near}, far {far}");
+        let (one, two) = coverage(&p, d, 0.05);
+        assert!(
+            (0.93..=1.0).contains(&one),
+            "d={d}: one-sided coverage {one} (normal: 0.977)"
+        );
+        assert!(
+            (0.89..=0.995).contains(&two),
+            "d={d}: two-sided coverage {two} (normal: 0.954)"
+        );
+    }
+}
+
+#[test]
+fn mc_dropout_is_reproducible_from_its_key() {
+    let (x, y) = data(3, 200, 0.05, 8);
+    let mut c = quick_mc();
+    c.train.epochs = 20;
+    let p = McDropout::fit(&c, &x, &y, 1).unwrap();
+    let q = McDropout::fit(&c, &x, &y, 1).unwrap();
+    assert_eq!(p, q, "same data and seed give identical weights");
+    let s = [0.1, -0.2, 0.3];
+    let a = p.predict(&s, 42);
+    assert_eq!(a.mu.to_bits(), p.predict(&s, 42).mu.to_bits());
+    assert_eq!(a.sigma.to_bits(), q.predict(&s, 42).sigma.to_bits());
+    let b = p.predict(&s, 43);
+    assert_ne!(
+        a.mu.to_bits(),
+        b.mu.to_bits(),
+        "a different key draws different masks"
+    );
+    // the M passes really differ (dropout is on at prediction)
+    let mut out = vec![0.0; p.samples()];
+    p.sample_outputs(&s, 42, &mut out);
+    let distinct = out
+        .iter()
+        .map(|v| v.to_bits())
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    assert!(
+        distinct > p.samples() / 2,
+        "{distinct} distinct outputs of {}",
+        p.samples()
+    );
+    assert!(
+        p.predict(&[1.0], 0).mu.is_nan(),
+        "wrong-length state gives NaN"
+    );
+}
+
+#[test]
+fn gp_sigma_grows_away_from_data_and_ucb_covers() {
+    for d in [1usize, 5] {
+        let (x, y) = data(d, 250, 0.05, 11 + d as u64);
+        let p = ExactGp::fit(&quick_gp(), &x, &y, 3).unwrap();
+        let (near, far) = near_far(&p, d, 6.0);
+        assert!(
+            far > 2.5 * near,
+            "d={d}: sigma near {near}, far {far}, hyper {:?}",
+            p.hyper()
+        );
+        let (one, two) = coverage(&p, d, 0.05);
+        assert!(
+            (0.94..=1.0).contains(&one),
+            "d={d}: one-sided coverage {one}"
+        );
+        assert!(
+            (0.91..=0.99).contains(&two),
+            "d={d}: two-sided coverage {two}"
+        );
+        // the fitted noise is near the true one (0.05^2 in target units)
+        let noise_std = p.hyper().noise.sqrt() * std_of(&y);
+        assert!(
+            (0.035..0.07).contains(&noise_std),
+            "d={d}: noise std {noise_std}"
+        );
+    }
+}
+
+fn std_of(y: &[f64]) -> f64 {
+    let m = y.iter().sum::<f64>() / y.len() as f64;
+    (y.iter().map(|v| (v - m).powi(2)).sum::<f64>() / y.len() as f64).sqrt()
+}
+
+#[test]
+fn sparse_gp_with_all_points_inducing_equals_exact() {
+    let (x, y) = data(3, 150, 0.05, 21);
+    let cfg = GpConfig {
+        restarts: 1,
+        inducing: 1000,
+        hyper_subset: 1000,
+        ..GpConfig::default()
+    };
+    let exact = ExactGp::fit(&cfg, &x, &y, 7).unwrap();
+    let sparse = SparseGp::fit(&cfg, &x, &y, 7).unwrap();
+    assert_eq!(sparse.num_inducing(), 150);
+    assert_eq!(exact.hyper(), sparse.hyper(), "same hyperparameter search");
+    let (xt, _) = data(3, 200, 0.0, 22);
+    let mut worst: f64 = 0.0;
+    for j in 0..200 {
+        let s = xt.column(j);
+        let (a, b) = (
+            exact.predict(s.as_slice(), 0),
+            sparse.predict(s.as_slice(), 0),
+        );
+        worst = worst.max((a.mu - b.mu).abs() / a.mu.abs().max(1e-3));
+        worst = worst.max((a.sigma - b.sigma).abs() / a.sigma);
+    }
+    assert!(worst < 1e-6, "worst relative difference {worst}");
+    // and with fewer inducing points it is an approximation, not the same thing
+    let cfg_small = GpConfig {
+        inducing: 20,
+        ..cfg
+    };
+    let small = SparseGp::fit(&cfg_small, &x, &y, 7).unwrap();
+    let s = xt.column(0);
+    let (a, b) = (
+        exact.predict(s.as_slice(), 0),
+        small.predict(s.as_slice(), 0),
+    );
+    assert!((a.mu - b.mu).abs() > 1e-9 || (a.sigma - b.sigma).abs() > 1e-9);
+}
+
+#[test]
+fn sparse_gp_on_more_data_than_inducing_points_covers() {
+    let (x, y) = data(2, 3000, 0.05, 31);
+    let cfg = GpConfig {
+        restarts: 0,
+        inducing: 100,
+        hyper_subset: 300,
+        ..GpConfig::default()
+    };
+    let p = SparseGp::fit(&cfg, &x, &y, 1).unwrap();
+    let (one, two) = coverage(&p, 2, 0.05);
+    assert!((0.94..=1.0).contains(&one), "one-sided coverage {one}");
+    assert!((0.91..=0.99).contains(&two), "two-sided coverage {two}");
+    let (near, far) = near_far(&p, 2, 6.0);
+    assert!(far > 2.5 * near, "sigma near {near}, far {far}");
+}
+
+#[test]
+fn ensemble_sigma_grows_away_from_data() {
+    let (x, y) = data(2, 400, 0.05, 41);
+    let mut c = EnsembleConfig::default();
+    c.members = 4;
+    c.train.epochs = 80;
+    let p = Ensemble::fit(&c, &x, &y, 2).unwrap();
+    let (near, far) = near_far(&p, 2, 6.0);
+    assert!(far > 2.5 * near, "sigma near {near}, far {far}");
+    let (one, _) = coverage(&p, 2, 0.05);
+    assert!(one > 0.9, "one-sided coverage {one}");
+}
