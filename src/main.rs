@@ -5,7 +5,11 @@ mod cli;
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
-#[command(name = "bagger", version, about = "BAgger runtime safety arbiter for ROS 2")]
+#[command(
+    name = "bagger",
+    version,
+    about = "BAgger runtime safety arbiter for ROS 2"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

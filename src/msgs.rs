@@ -119,9 +119,16 @@ pub struct Observation {
     pub step: u32,
     pub data: Vec<f64>,
 }
-bagger_msg!(Observation, "Observation.msg", [
-    ("std_msgs/Header", "header"), ("uint32", "episode"), ("uint32", "step"), ("float64[]", "data"),
-]);
+bagger_msg!(
+    Observation,
+    "Observation.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("uint32", "episode"),
+        ("uint32", "step"),
+        ("float64[]", "data"),
+    ]
+);
 
 /// bagger_msgs/Command: an action for one control step.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -132,10 +139,17 @@ pub struct Command {
     pub model_version: u64,
     pub data: Vec<f64>,
 }
-bagger_msg!(Command, "Command.msg", [
-    ("std_msgs/Header", "header"), ("uint32", "episode"), ("uint32", "step"),
-    ("uint64", "model_version"), ("float64[]", "data"),
-]);
+bagger_msg!(
+    Command,
+    "Command.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("uint32", "episode"),
+        ("uint32", "step"),
+        ("uint64", "model_version"),
+        ("float64[]", "data"),
+    ]
+);
 
 /// Who acted, as carried in `Decision::source`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -192,11 +206,23 @@ impl Decision {
     pub const SOURCE_EXPERT: u8 = 1;
     pub const SOURCE_FALLBACK: u8 = 2;
 }
-bagger_msg!(Decision, "Decision.msg", [
-    ("std_msgs/Header", "header"), ("uint32", "episode"), ("uint32", "step"), ("uint8", "source"),
-    ("float64", "mu"), ("float64", "sigma"), ("float64", "ucb"), ("float64", "tau"),
-    ("string", "reason"), ("bool", "query"), ("uint64", "model_version"),
-]);
+bagger_msg!(
+    Decision,
+    "Decision.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("uint32", "episode"),
+        ("uint32", "step"),
+        ("uint8", "source"),
+        ("float64", "mu"),
+        ("float64", "sigma"),
+        ("float64", "ucb"),
+        ("float64", "tau"),
+        ("string", "reason"),
+        ("bool", "query"),
+        ("uint64", "model_version"),
+    ]
+);
 
 /// bagger_msgs/EpisodeEvent: an episode starts or ends.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -211,10 +237,17 @@ impl EpisodeEvent {
     pub const START: u8 = 0;
     pub const END: u8 = 1;
 }
-bagger_msg!(EpisodeEvent, "EpisodeEvent.msg", [
-    ("std_msgs/Header", "header"), ("uint8", "kind"), ("uint32", "episode"),
-    ("float64", "episode_return"), ("uint32", "length"),
-]);
+bagger_msg!(
+    EpisodeEvent,
+    "EpisodeEvent.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("uint8", "kind"),
+        ("uint32", "episode"),
+        ("float64", "episode_return"),
+        ("uint32", "length"),
+    ]
+);
 
 /// bagger_msgs/ArbiterStatus: the arbiter's model and data set, latched.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -229,11 +262,21 @@ pub struct ArbiterStatus {
     pub predictor: String,
     pub recording_ok: bool,
 }
-bagger_msg!(ArbiterStatus, "ArbiterStatus.msg", [
-    ("std_msgs/Header", "header"), ("uint64", "model_version"), ("int64", "last_episode_processed"),
-    ("uint64", "dataset_size"), ("uint64", "queries_total"), ("float64", "last_retrain_s"),
-    ("string", "gate"), ("string", "predictor"), ("bool", "recording_ok"),
-]);
+bagger_msg!(
+    ArbiterStatus,
+    "ArbiterStatus.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("uint64", "model_version"),
+        ("int64", "last_episode_processed"),
+        ("uint64", "dataset_size"),
+        ("uint64", "queries_total"),
+        ("float64", "last_retrain_s"),
+        ("string", "gate"),
+        ("string", "predictor"),
+        ("bool", "recording_ok"),
+    ]
+);
 
 /// bagger_msgs/PolicyUpdate: a trained novice for `bagger novice`, latched.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -246,10 +289,16 @@ pub struct PolicyUpdate {
 impl PolicyUpdate {
     pub const FORMAT_SAFETENSORS_V1: &'static str = "bagger-safetensors-v1";
 }
-bagger_msg!(PolicyUpdate, "PolicyUpdate.msg", [
-    ("std_msgs/Header", "header"), ("uint64", "model_version"), ("string", "format"),
-    ("uint8[]", "model"),
-]);
+bagger_msg!(
+    PolicyUpdate,
+    "PolicyUpdate.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("uint64", "model_version"),
+        ("string", "format"),
+        ("uint8[]", "model"),
+    ]
+);
 
 /// bagger_msgs/QueriedSample: one (state, expert action) pair of the training set D.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -264,11 +313,21 @@ pub struct QueriedSample {
     pub mu: f64,
     pub sigma: f64,
 }
-bagger_msg!(QueriedSample, "QueriedSample.msg", [
-    ("std_msgs/Header", "header"), ("uint32", "episode"), ("uint32", "step"),
-    ("uint64", "model_version"), ("float64[]", "observation"), ("float64[]", "expert_action"),
-    ("float64[]", "novice_action"), ("float64", "mu"), ("float64", "sigma"),
-]);
+bagger_msg!(
+    QueriedSample,
+    "QueriedSample.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("uint32", "episode"),
+        ("uint32", "step"),
+        ("uint64", "model_version"),
+        ("float64[]", "observation"),
+        ("float64[]", "expert_action"),
+        ("float64[]", "novice_action"),
+        ("float64", "mu"),
+        ("float64", "sigma"),
+    ]
+);
 
 // ---- Standard messages other people's robots publish, and /diagnostics ----
 
@@ -494,18 +553,33 @@ mod tests {
         let parsed_norm: Vec<(String, String)> = parsed
             .into_iter()
             .map(|(t, n)| {
-                let t = t.strip_prefix(&format!("{}/", M::PACKAGE)).unwrap_or(&t).to_owned();
+                let t = t
+                    .strip_prefix(&format!("{}/", M::PACKAGE))
+                    .unwrap_or(&t)
+                    .to_owned();
                 (t, n)
             })
             .collect();
-        assert_eq!(parsed_norm, declared, "{}: .msg and FIELDS differ", M::type_name());
+        assert_eq!(
+            parsed_norm,
+            declared,
+            "{}: .msg and FIELDS differ",
+            M::type_name()
+        );
         // 2. The struct serialises the same fields, in the same order, of matching kinds.
         let json = serde_json::to_string(&M::default()).expect("serialise default");
         let keys: Keys = serde_json::from_str(&json).expect("object");
         let from_struct: Vec<(String, &str)> = keys.0;
-        let expected: Vec<(String, &str)> =
-            M::FIELDS.iter().map(|(t, n)| (n.to_string(), json_kind(t))).collect();
-        assert_eq!(from_struct, expected, "{}: struct and .msg differ", M::type_name());
+        let expected: Vec<(String, &str)> = M::FIELDS
+            .iter()
+            .map(|(t, n)| (n.to_string(), json_kind(t)))
+            .collect();
+        assert_eq!(
+            from_struct,
+            expected,
+            "{}: struct and .msg differ",
+            M::type_name()
+        );
         // 3. Every dependency has a definition.
         for d in M::DEPENDENCIES {
             assert!(dependency_definition(d).is_some(), "no definition for {d}");
@@ -549,17 +623,24 @@ mod tests {
         known.sort();
         assert_eq!(names, known);
         // And the CMakeLists lists each of them.
-        let cmake = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/msg/CMakeLists.txt"))
-            .expect("CMakeLists.txt");
+        let cmake =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/msg/CMakeLists.txt"))
+                .expect("CMakeLists.txt");
         for n in &names {
-            assert!(cmake.contains(&format!("\"msg/{n}.msg\"")), "{n} missing from CMakeLists");
+            assert!(
+                cmake.contains(&format!("\"msg/{n}.msg\"")),
+                "{n} missing from CMakeLists"
+            );
         }
     }
 
     #[test]
     fn cdr_round_trip_and_layout() {
         let d = Decision {
-            header: Header { stamp: Time { sec: 3, nanosec: 7 }, frame_id: "f".into() },
+            header: Header {
+                stamp: Time { sec: 3, nanosec: 7 },
+                frame_id: "f".into(),
+            },
             episode: 2,
             step: 9,
             source: Decision::SOURCE_EXPERT,
@@ -577,7 +658,8 @@ mod tests {
         assert_eq!(&bytes[8..12], &2u32.to_le_bytes());
         assert_eq!(&bytes[12..14], b"f\0");
         assert_eq!(&bytes[16..20], &2u32.to_le_bytes());
-        let (back, _) = cdr_encoding::from_bytes::<Decision, byteorder::LittleEndian>(&bytes).expect("decode");
+        let (back, _) =
+            cdr_encoding::from_bytes::<Decision, byteorder::LittleEndian>(&bytes).expect("decode");
         assert_eq!(back, d);
     }
 }
