@@ -1,1 +1,677 @@
 //! The per-step arbitration logic, independent of DDS.
+//!
+//! [`Arbiter`] is fed what arrives (observations, novice and expert commands, the clock) and
+//! returns, for each observed step, exactly one [`Outcome`]: the command for the robot, the
+//! Decision explaining it, and the query to record when the expert labelled the state.
+//!
+//! Per step `(episode, step)`:
+//! 1. The observation opens the step. Commands that came before their observation wait in a
+//!    small buffer; commands for steps already decided are stale and dropped.
+//! 2. The novice is waited for only when there is a model (with none, everything goes to the
+//!    expert), at most `novice_timeout` after the observation. Its command is used only if it
+//!    has the right length, finite numbers inside the bounds, and the version of the model that
+//!    gates the step.
+//! 3. The gate decides. If the novice acts and no label is wanted, the step is done at once.
+//!    Otherwise the expert is waited for, at most `expert_timeout`; a valid expert command acts
+//!    (and is a query when the gate says so); without one, the configured fallback (zero or
+//!    hold) acts.
+//! 4. A newer observation closes a step still open: what has not arrived by then is missing.
+//!
+//! Nothing here blocks, sleeps or allocates per step beyond the messages it returns.
+
+pub mod validate;
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crate::core::gate::{Actor, Gate, GateDecision, Reason, StepInput};
+use crate::core::model::Model;
+use crate::msgs::{Command, Decision, Header, Observation, QueriedSample, Source, Time};
+use validate::{check_action, check_novice, check_observation, Bounds, Invalid};
+
+/// How episodes are paced (see DESIGN.md): in lockstep the simulator waits for the arbiter's
+/// status after each episode end; in real time nothing waits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    Lockstep,
+    Realtime,
+}
+
+impl Mode {
+    pub fn parse(s: &str) -> Option<Mode> {
+        match s {
+            "lockstep" => Some(Mode::Lockstep),
+            "realtime" | "real_time" => Some(Mode::Realtime),
+            _ => None,
+        }
+    }
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Lockstep => "lockstep",
+            Mode::Realtime => "realtime",
+        }
+    }
+}
+
+/// What acts when neither the novice nor the expert may.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fallback {
+    /// The zero action (moved into the bounds).
+    Zero,
+    /// The last command sent in this episode (zero at its start).
+    Hold,
+}
+
+impl Fallback {
+    pub fn parse(s: &str) -> Option<Fallback> {
+        match s {
+            "zero" => Some(Fallback::Zero),
+            "hold" => Some(Fallback::Hold),
+            _ => None,
+        }
+    }
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Fallback::Zero => "zero",
+            Fallback::Hold => "hold",
+        }
+    }
+}
+
+/// The arbiter's settings.
+#[derive(Debug, Clone)]
+pub struct ArbiterConfig {
+    pub obs_dim: usize,
+    pub bounds: Bounds,
+    pub novice_timeout: Duration,
+    pub expert_timeout: Duration,
+    pub fallback: Fallback,
+    pub mode: Mode,
+    /// Seed of the per-step keys (dropout masks, DAgger's coin).
+    pub seed: u64,
+    /// The gate's threshold, reported in decisions the gate did not make.
+    pub tau: f64,
+    /// Commands kept while waiting for their observation, per source.
+    pub early_buffer: usize,
+}
+
+/// One step's result, to be sent in this order: `command`, then (recorded and synced) `query`,
+/// then `decision`.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    pub command: Command,
+    pub decision: Decision,
+    pub query: Option<QueriedSample>,
+    /// Time from the observation's arrival to this outcome.
+    pub latency: Duration,
+}
+
+impl Outcome {
+    pub fn source(&self) -> Option<Source> {
+        Source::from_code(self.decision.source)
+    }
+}
+
+/// Counts for the diagnostics.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Counters {
+    pub steps: u64,
+    pub novice: u64,
+    pub expert: u64,
+    pub fallback: u64,
+    pub queries: u64,
+    /// Decisions by reason.
+    pub reasons: BTreeMap<String, u64>,
+    /// Inputs rejected, by `source_problem` (e.g. `novice_nonfinite`, `observation_wrong_length`).
+    pub rejected: BTreeMap<String, u64>,
+    pub duplicate_observations: u64,
+    pub out_of_order_observations: u64,
+    pub stale_commands: u64,
+    pub duplicate_commands: u64,
+    pub early_commands_dropped: u64,
+}
+
+/// What one episode looked like, for the log line.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EpisodeStats {
+    pub steps: u64,
+    pub novice: u64,
+    pub expert: u64,
+    pub fallback: u64,
+    pub queries: u64,
+}
+
+impl EpisodeStats {
+    /// Share of steps the expert (or the fallback) acted in.
+    pub fn expert_share(&self) -> f64 {
+        if self.steps == 0 {
+            0.0
+        } else {
+            (self.expert + self.fallback) as f64 / self.steps as f64
+        }
+    }
+}
+
+type StepId = (u32, u32);
+
+#[derive(Debug)]
+enum Slot {
+    Empty,
+    Valid(Command),
+    Rejected(Invalid),
+}
+
+impl Slot {
+    fn resolved(&self) -> bool {
+        !matches!(self, Slot::Empty)
+    }
+    fn valid(&self) -> Option<&Command> {
+        match self {
+            Slot::Valid(c) => Some(c),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Debug)]
+struct Pending {
+    id: StepId,
+    obs: Observation,
+    obs_problem: Option<Invalid>,
+    opened: Instant,
+    novice: Slot,
+    expert: Slot,
+    /// The gate's decision, made once the novice is resolved, with the model that made it.
+    decided: Option<(GateDecision, u64)>,
+    /// The gate was asked once whether the novice's command matters at all.
+    probed: bool,
+    /// The model gating this step: the one current when its observation arrived.
+    model: Option<Arc<Model>>,
+}
+
+/// The per-step state machine. See the module docs.
+pub struct Arbiter {
+    cfg: ArbiterConfig,
+    gate: Box<dyn Gate>,
+    model: Option<Arc<Model>>,
+    pending: Option<Pending>,
+    early_novice: BTreeMap<StepId, Command>,
+    early_expert: BTreeMap<StepId, Command>,
+    last_done: Option<StepId>,
+    last_command: Option<(u32, Vec<f64>)>,
+    counters: Counters,
+    episode: EpisodeStats,
+    episode_id: Option<u32>,
+}
+
+impl Arbiter {
+    pub fn new(cfg: ArbiterConfig, gate: Box<dyn Gate>) -> Arbiter {
+        Arbiter {
+            cfg,
+            gate,
+            model: None,
+            pending: None,
+            early_novice: BTreeMap::new(),
+            early_expert: BTreeMap::new(),
+            last_done: None,
+            last_command: None,
+            counters: Counters::default(),
+            episode: EpisodeStats::default(),
+            episode_id: None,
+        }
+    }
+
+    pub fn config(&self) -> &ArbiterConfig {
+        &self.cfg
+    }
+
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    pub fn gate_name(&self) -> &'static str {
+        self.gate.name()
+    }
+
+    /// The model gating new steps (a step already being decided keeps the one it started with).
+    pub fn set_model(&mut self, model: Option<Arc<Model>>) {
+        self.model = model;
+    }
+
+    pub fn model(&self) -> Option<&Arc<Model>> {
+        self.model.as_ref()
+    }
+
+    pub fn model_version(&self) -> u64 {
+        self.model.as_ref().map_or(0, |m| m.version)
+    }
+
+    /// Replaces the gate (e.g. after tau or k changed at run time).
+    pub fn set_gate(&mut self, gate: Box<dyn Gate>, tau: f64) {
+        self.gate = gate;
+        self.cfg.tau = tau;
+    }
+
+    /// The step being decided, if any.
+    pub fn pending_step(&self) -> Option<(u32, u32)> {
+        self.pending.as_ref().map(|p| p.id)
+    }
+
+    /// When [`poll`](Self::poll) next has something to do.
+    pub fn next_deadline(&self) -> Option<Instant> {
+        let p = self.pending.as_ref()?;
+        let novice_wait = p.model.is_some() && p.obs_problem.is_none() && !p.novice.resolved();
+        if novice_wait && p.decided.is_none() {
+            Some(p.opened + self.cfg.novice_timeout)
+        } else {
+            Some(p.opened + self.cfg.expert_timeout)
+        }
+    }
+
+    /// An episode starts: steps of it are accepted even if an earlier run went further (the
+    /// simulator was restarted).
+    pub fn start_episode(&mut self, episode: u32) -> Vec<Outcome> {
+        let mut out = Vec::new();
+        if let Some(p) = &self.pending {
+            if p.id.0 != episode {
+                out.extend(self.finish_pending(Instant::now(), true));
+            }
+        }
+        if let Some((e, _)) = self.last_done {
+            if e >= episode {
+                self.last_done = None;
+            }
+        }
+        self.early_novice.retain(|k, _| k.0 >= episode);
+        self.early_expert.retain(|k, _| k.0 >= episode);
+        out
+    }
+
+    /// An episode ended: closes its open step and returns its numbers.
+    pub fn end_episode(&mut self, episode: u32, now: Instant) -> (Vec<Outcome>, EpisodeStats) {
+        let mut out = Vec::new();
+        if self.pending.as_ref().is_some_and(|p| p.id.0 == episode) {
+            out.extend(self.finish_pending(now, true));
+        }
+        let stats = if self.episode_id == Some(episode) {
+            std::mem::take(&mut self.episode)
+        } else {
+            EpisodeStats::default()
+        };
+        (out, stats)
+    }
+
+    /// An observation arrived. Returns the outcomes it completes (the previous step if it was
+    /// still open, and this step if it can be decided at once).
+    pub fn on_observation(&mut self, obs: Observation, now: Instant) -> Vec<Outcome> {
+        let id = (obs.episode, obs.step);
+        let mut out = Vec::new();
+        if let Some(last) = self.last_done {
+            if id == last {
+                self.counters.duplicate_observations += 1;
+                return out;
+            }
+            if id < last {
+                self.counters.out_of_order_observations += 1;
+                return out;
+            }
+        }
+        if let Some(p) = &self.pending {
+            if id == p.id {
+                self.counters.duplicate_observations += 1;
+                return out;
+            }
+            if id < p.id {
+                self.counters.out_of_order_observations += 1;
+                return out;
+            }
+            // A newer step: the open one is due now.
+            out.extend(self.finish_pending(now, true));
+        }
+        let obs_problem = check_observation(&obs, self.cfg.obs_dim).err();
+        if let Some(p) = &obs_problem {
+            *self
+                .counters
+                .rejected
+                .entry(format!("observation_{}", p.as_str()))
+                .or_default() += 1;
+        }
+        // Commands that came first; older ones can never be used.
+        let novice = self.early_novice.remove(&id);
+        let expert = self.early_expert.remove(&id);
+        let stale_n = self.early_novice.range(..id).count() + self.early_expert.range(..id).count();
+        self.counters.stale_commands += stale_n as u64;
+        self.early_novice = self.early_novice.split_off(&id);
+        self.early_expert = self.early_expert.split_off(&id);
+        if self.episode_id != Some(id.0) {
+            self.episode_id = Some(id.0);
+            self.episode = EpisodeStats::default();
+        }
+        self.pending = Some(Pending {
+            id,
+            obs,
+            obs_problem,
+            opened: now,
+            novice: Slot::Empty,
+            expert: Slot::Empty,
+            decided: None,
+            probed: false,
+            model: self.model.clone(),
+        });
+        if let Some(c) = novice {
+            self.fill_novice(c);
+        }
+        if let Some(c) = expert {
+            self.fill_expert(c);
+        }
+        out.extend(self.try_finish(now));
+        out
+    }
+
+    /// A novice command arrived.
+    pub fn on_novice(&mut self, cmd: Command, now: Instant) -> Option<Outcome> {
+        if !self.route(&cmd, true) {
+            return None;
+        }
+        self.fill_novice(cmd);
+        self.try_finish(now)
+    }
+
+    /// An expert command arrived.
+    pub fn on_expert(&mut self, cmd: Command, now: Instant) -> Option<Outcome> {
+        if !self.route(&cmd, false) {
+            return None;
+        }
+        self.fill_expert(cmd);
+        self.try_finish(now)
+    }
+
+    /// The clock moved: decides a step whose waits have run out.
+    pub fn poll(&mut self, now: Instant) -> Option<Outcome> {
+        self.try_finish(now)
+    }
+
+    /// Closes the open step now, whatever has arrived (shutdown).
+    pub fn flush(&mut self, now: Instant) -> Option<Outcome> {
+        self.finish_pending(now, true)
+    }
+
+    /// `true` when `cmd` is for the open step; otherwise buffers or drops it.
+    fn route(&mut self, cmd: &Command, novice: bool) -> bool {
+        let id = (cmd.episode, cmd.step);
+        if let Some(p) = &self.pending {
+            if p.id == id {
+                return true;
+            }
+            if id < p.id {
+                self.counters.stale_commands += 1;
+                return false;
+            }
+        } else if self.last_done.is_some_and(|l| id <= l) {
+            self.counters.stale_commands += 1;
+            return false;
+        }
+        // For a step not observed yet.
+        let cap = self.cfg.early_buffer;
+        let buf = if novice {
+            &mut self.early_novice
+        } else {
+            &mut self.early_expert
+        };
+        if buf.contains_key(&id) {
+            self.counters.duplicate_commands += 1;
+            return false;
+        }
+        buf.insert(id, cmd.clone());
+        while buf.len() > cap {
+            // Keep the oldest: they are the ones the next observations will want.
+            buf.pop_last();
+            self.counters.early_commands_dropped += 1;
+        }
+        false
+    }
+
+    fn gating_version(&self, p: &Pending) -> u64 {
+        p.model.as_ref().map_or(0, |m| m.version)
+    }
+
+    fn fill_novice(&mut self, cmd: Command) {
+        let Some(p) = self.pending.as_ref() else {
+            return;
+        };
+        if p.novice.resolved() {
+            self.counters.duplicate_commands += 1;
+            return;
+        }
+        let version = self.gating_version(p);
+        let slot = match check_novice(&cmd, &self.cfg.bounds, version) {
+            Ok(()) => Slot::Valid(cmd),
+            Err(e) => {
+                *self
+                    .counters
+                    .rejected
+                    .entry(format!("novice_{}", e.as_str()))
+                    .or_default() += 1;
+                Slot::Rejected(e)
+            }
+        };
+        if let Some(p) = self.pending.as_mut() {
+            p.novice = slot;
+        }
+    }
+
+    fn fill_expert(&mut self, cmd: Command) {
+        let Some(p) = self.pending.as_mut() else {
+            return;
+        };
+        if p.expert.resolved() {
+            self.counters.duplicate_commands += 1;
+            return;
+        }
+        p.expert = match check_action(&cmd.data, &self.cfg.bounds) {
+            Ok(()) => Slot::Valid(cmd),
+            Err(e) => {
+                *self
+                    .counters
+                    .rejected
+                    .entry(format!("expert_{}", e.as_str()))
+                    .or_default() += 1;
+                Slot::Rejected(e)
+            }
+        };
+    }
+
+    fn try_finish(&mut self, now: Instant) -> Option<Outcome> {
+        self.finish_pending(now, false)
+    }
+
+    /// Decides the open step if it can be (or must be, with `force`).
+    fn finish_pending(&mut self, now: Instant, force: bool) -> Option<Outcome> {
+        let p = self.pending.as_mut()?;
+        let novice_expired = force || now >= p.opened + self.cfg.novice_timeout;
+        let expert_expired = force || now >= p.opened + self.cfg.expert_timeout;
+        let expert_done = p.expert.resolved() || expert_expired;
+
+        if p.obs_problem.is_some() {
+            // No gate on a broken state: the expert if valid, else the fallback.
+            if !expert_done {
+                return None;
+            }
+            return self.complete(now, None);
+        }
+
+        if p.decided.is_none() {
+            let model = p.model.as_deref();
+            let version = model.map_or(0, |m| m.version);
+            let expert_available = !p.expert.resolved() || p.expert.valid().is_some();
+            let novice_done = p.novice.resolved() || model.is_none() || novice_expired;
+            if !novice_done && !p.probed {
+                // Would the novice's command matter? (BAgger with UCB above tau: no.) Then the
+                // step need not wait for it.
+                p.probed = true;
+                let probe = self.gate.decide(
+                    model,
+                    &StepInput {
+                        episode: p.id.0,
+                        step: p.id.1,
+                        state: &p.obs.data,
+                        novice: None,
+                        expert_available,
+                    },
+                );
+                if probe.reason != Reason::NoviceMissing {
+                    p.decided = Some((probe, version));
+                }
+            }
+            if p.decided.is_none() {
+                if !novice_done {
+                    return None;
+                }
+                let input = StepInput {
+                    episode: p.id.0,
+                    step: p.id.1,
+                    state: &p.obs.data,
+                    novice: p.novice.valid().map(|c| c.data.as_slice()),
+                    expert_available,
+                };
+                let d = self.gate.decide(model, &input);
+                p.decided = Some((d, version));
+            }
+        }
+        let (d, _) = p.decided.as_ref()?;
+        let novice_acts = d.actor == Actor::Novice && p.novice.valid().is_some();
+        let needs_expert = !novice_acts || d.query;
+        if needs_expert && !expert_done {
+            return None;
+        }
+        let d = *d;
+        self.complete(now, Some(d))
+    }
+
+    /// Builds the outcome of the open step and closes it.
+    fn complete(&mut self, now: Instant, d: Option<GateDecision>) -> Option<Outcome> {
+        let p = self.pending.take()?;
+        let version = p.decided.as_ref().map_or(0, |(_, v)| *v);
+        let expert = p.expert.valid();
+        let novice = p.novice.valid();
+        let tau = d.as_ref().map_or(self.cfg.tau, |d| d.tau);
+        let (mu, sigma, ucb) = d
+            .as_ref()
+            .map_or((f64::NAN, f64::NAN, f64::NAN), |d| (d.mu, d.sigma, d.ucb));
+
+        // Who acts, with which numbers, why, and whether the expert's label is a query.
+        let (source, data, reason, query) = match (&d, novice, expert) {
+            (Some(d), Some(n), _) if d.actor == Actor::Novice => {
+                let q = d.query && expert.is_some();
+                (
+                    Source::Novice,
+                    n.data.clone(),
+                    d.reason.as_str().to_owned(),
+                    q,
+                )
+            }
+            (_, _, Some(e)) => {
+                let reason = match (&d, &p.obs_problem) {
+                    (_, Some(prob)) => format!("observation_{}", prob.as_str()),
+                    // The gate would have let the novice act; its command was unusable.
+                    (Some(d), None) if d.reason == Reason::NoviceMissing => match &p.novice {
+                        Slot::Rejected(prob) => format!("novice_{}", prob.as_str()),
+                        _ => d.reason.as_str().to_owned(),
+                    },
+                    (Some(d), None) => d.reason.as_str().to_owned(),
+                    (None, None) => "no_decision".to_owned(),
+                };
+                let q = p.obs_problem.is_none() && d.as_ref().is_some_and(|d| d.query);
+                (Source::Expert, e.data.clone(), reason, q)
+            }
+            (_, _, None) => {
+                let why = match &p.expert {
+                    Slot::Rejected(prob) => format!("expert_{}", prob.as_str()),
+                    _ => "expert_missing".to_owned(),
+                };
+                let data = match self.cfg.fallback {
+                    Fallback::Zero => self.cfg.bounds.zero(),
+                    Fallback::Hold => match &self.last_command {
+                        Some((e, c)) if *e == p.id.0 => c.clone(),
+                        _ => self.cfg.bounds.zero(),
+                    },
+                };
+                (Source::Fallback, data, why, false)
+            }
+        };
+
+        let stamp = Time::now();
+        let header = Header {
+            stamp,
+            frame_id: p.obs.header.frame_id.clone(),
+        };
+        let command = Command {
+            header: header.clone(),
+            episode: p.id.0,
+            step: p.id.1,
+            model_version: if source == Source::Novice { version } else { 0 },
+            data,
+        };
+        let query = (query && expert.is_some()).then(|| QueriedSample {
+            header: header.clone(),
+            episode: p.id.0,
+            step: p.id.1,
+            model_version: version,
+            observation: p.obs.data.clone(),
+            expert_action: expert.map(|e| e.data.clone()).unwrap_or_default(),
+            novice_action: novice.map(|n| n.data.clone()).unwrap_or_default(),
+            mu,
+            sigma,
+        });
+        let decision = Decision {
+            header,
+            episode: p.id.0,
+            step: p.id.1,
+            source: source.code(),
+            mu,
+            sigma,
+            ucb,
+            tau,
+            reason,
+            query: query.is_some(),
+            model_version: version,
+        };
+
+        // Counters.
+        let c = &mut self.counters;
+        c.steps += 1;
+        self.episode.steps += 1;
+        match source {
+            Source::Novice => {
+                c.novice += 1;
+                self.episode.novice += 1;
+            }
+            Source::Expert => {
+                c.expert += 1;
+                self.episode.expert += 1;
+            }
+            Source::Fallback => {
+                c.fallback += 1;
+                self.episode.fallback += 1;
+            }
+        }
+        if query.is_some() {
+            c.queries += 1;
+            self.episode.queries += 1;
+        }
+        *c.reasons.entry(decision.reason.clone()).or_default() += 1;
+        self.last_done = Some(p.id);
+        self.last_command = Some((p.id.0, command.data.clone()));
+
+        Some(Outcome {
+            command,
+            decision,
+            query,
+            latency: now.saturating_duration_since(p.opened),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests;

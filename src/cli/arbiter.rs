@@ -1,9 +1,49 @@
 //! `bagger arbiter`.
 
-/// Options of `bagger arbiter`.
-#[derive(Debug, clap::Args)]
-pub struct Args {}
+use std::path::PathBuf;
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("bagger arbiter is not built yet")
+use anyhow::Context;
+
+use bagger::ros::arbiter_node::{run_arbiter, ArbiterOptions};
+
+/// Options of `bagger arbiter`. ROS arguments follow `--ros-args`
+/// (`-r __ns:=/robot1 -r __node:=name -r from:=to -p tau:=0.2 --params-file FILE`).
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Bag directory to record queries to (overrides the record_dir parameter).
+    #[arg(long)]
+    pub record_dir: Option<PathBuf>,
+    /// Rebuild the training set from this bag directory and carry on recording into it.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Model file to start from.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// `--ros-args ...` (and anything after it).
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true, num_args = 0.., value_name = "--ros-args ...")]
+    pub ros_args: Vec<String>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(first) = args.ros_args.first() {
+        anyhow::ensure!(
+            first == "--ros-args",
+            "unexpected argument {first:?} (ROS arguments go after --ros-args)"
+        );
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    rt.block_on(run_arbiter(ArbiterOptions {
+        record_dir: args.record_dir,
+        resume: args.resume,
+        model: args.model,
+        argv: args.ros_args,
+    }))
+    .context("bagger arbiter")?;
+    // DDS threads may linger; the node is done.
+    rt.shutdown_timeout(std::time::Duration::from_millis(500));
+    Ok(())
 }

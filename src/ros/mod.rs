@@ -1,7 +1,174 @@
 //! The ROS 2 layer: node wiring, names and remapping, parameters, diagnostics.
 //!
 //! ros2-client (on RustDDS) does not parse `--ros-args` nor read `ROS_DOMAIN_ID`; [`args`] and
-//! [`params`] do that here, and [`context`] opens the DDS domain the environment names.
+//! [`params`] do the first, [`open_node`] the second. Its spinner runs as a tokio task (without
+//! it the parameter services do not answer).
+//!
+//! Topics and their QoS (relative names, moved by `__ns` and remapping) are in
+//! docs/ARCHITECTURE.md; [`qos`] has them as code.
 
+pub mod arbiter_node;
 pub mod args;
+pub mod diagnostics;
+pub mod novice_node;
 pub mod params;
+
+use ros2_client::{
+    Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
+    Subscription,
+};
+use thiserror::Error;
+
+use crate::msgs::RosMessage;
+use args::{ArgsError, NodeIdentity, Remap};
+
+/// Errors of the ROS layer.
+#[derive(Debug, Error)]
+pub enum RosError {
+    #[error(transparent)]
+    Args(#[from] ArgsError),
+    #[error(transparent)]
+    Params(#[from] params::ParamError),
+    #[error("ROS_DOMAIN_ID={0:?} is not a domain id (0..=232)")]
+    DomainId(String),
+    #[error("ROS 2 / DDS: {0}")]
+    Dds(String),
+    #[error("invalid name {0}")]
+    Name(String),
+    #[error("configuration: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Record(#[from] crate::record::RecordError),
+    #[error("model: {0}")]
+    Model(String),
+}
+
+impl RosError {
+    fn dds(e: impl std::fmt::Debug) -> RosError {
+        RosError::Dds(format!("{e:?}"))
+    }
+}
+
+/// The DDS domain from `ROS_DOMAIN_ID` (0 when unset or empty, as rcl does).
+pub fn domain_id_from_env() -> Result<u16, RosError> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Err(_) => Ok(0),
+        Ok(s) if s.trim().is_empty() => Ok(0),
+        Ok(s) => match s.trim().parse::<u16>() {
+            Ok(d) if d <= 232 => Ok(d),
+            _ => Err(RosError::DomainId(s)),
+        },
+    }
+}
+
+/// Opens the DDS domain of `ROS_DOMAIN_ID` and a node on it.
+pub fn open_node(id: &NodeIdentity, options: NodeOptions) -> Result<(Context, Node), RosError> {
+    let domain = domain_id_from_env()?;
+    let ctx =
+        Context::with_options(ContextOptions::new().domain_id(domain)).map_err(RosError::dds)?;
+    let name = NodeName::new(&id.namespace, &id.name).map_err(|e| RosError::Name(e.to_string()))?;
+    let node = ctx.new_node(name, options).map_err(RosError::dds)?;
+    Ok((ctx, node))
+}
+
+/// The QoS of each topic (docs/ARCHITECTURE.md).
+pub mod qos {
+    use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};
+
+    use crate::record::TopicQos;
+
+    /// Reliable, volatile, keep last `depth`.
+    pub fn reliable(depth: usize) -> QosProfile {
+        QosProfile::publisher_default()
+            .reliability(Reliability::Reliable {
+                when_full: WhenFull::DEFAULT,
+            })
+            .durability(Durability::Volatile)
+            .history(History::KeepLast { depth })
+    }
+
+    /// Reliable, transient local, keep last 1: a latched topic.
+    pub fn latched() -> QosProfile {
+        reliable(1).durability(Durability::TransientLocal)
+    }
+
+    /// As recorded in MCAP.
+    pub fn as_recorded(q: &QosProfile) -> TopicQos {
+        TopicQos {
+            reliable: matches!(q.reliability, Reliability::Reliable { .. }),
+            transient_local: q.durability == Durability::TransientLocal,
+            depth: match q.history {
+                History::KeepLast { depth } => depth as u32,
+                History::KeepAll => 0,
+            },
+        }
+    }
+
+    pub const OBSERVATION_DEPTH: usize = 10;
+    pub const COMMAND_DEPTH: usize = 10;
+    pub const DECISION_DEPTH: usize = 100;
+    pub const EPISODE_DEPTH: usize = 10;
+    pub const DIAGNOSTICS_DEPTH: usize = 10;
+}
+
+/// Resolves `name` for this node (namespace, remapping) to a ros2-client absolute name.
+pub fn topic_name(
+    id: &NodeIdentity,
+    remaps: &[Remap],
+    name: &str,
+) -> Result<(String, Name), RosError> {
+    let full = id.resolve(name, remaps)?;
+    let n = Name::parse(&full).map_err(|e| RosError::Name(format!("{full}: {e}")))?;
+    Ok((full, n))
+}
+
+/// A publisher of `M` on the resolved `name`.
+pub fn publisher<M: RosMessage>(
+    node: &mut Node,
+    id: &NodeIdentity,
+    remaps: &[Remap],
+    name: &str,
+    qos: ros2_client::QosProfile,
+) -> Result<(String, Publisher<M>), RosError> {
+    let (full, n) = topic_name(id, remaps, name)?;
+    let topic = node
+        .create_topic(&n, MessageTypeName::new(M::PACKAGE, M::NAME), &qos)
+        .map_err(RosError::dds)?;
+    let p = node
+        .create_publisher::<M>(&topic, Some(qos))
+        .map_err(RosError::dds)?;
+    Ok((full, p))
+}
+
+/// A subscription to `M` on the resolved `name`.
+pub fn subscription<M: RosMessage>(
+    node: &mut Node,
+    id: &NodeIdentity,
+    remaps: &[Remap],
+    name: &str,
+    qos: ros2_client::QosProfile,
+) -> Result<(String, Subscription<M>), RosError> {
+    let (full, n) = topic_name(id, remaps, name)?;
+    let topic = node
+        .create_topic(&n, MessageTypeName::new(M::PACKAGE, M::NAME), &qos)
+        .map_err(RosError::dds)?;
+    let s = node
+        .create_subscription::<M>(&topic, Some(qos))
+        .map_err(RosError::dds)?;
+    Ok((full, s))
+}
+
+/// Initialises `env_logger` at the `--log-level` given (else `RUST_LOG`, else info).
+pub fn init_logging(level: Option<&str>) {
+    let filter = match level {
+        Some("fatal") => "error".to_owned(),
+        Some(l) => l.to_lowercase(),
+        None => std::env::var("RUST_LOG").unwrap_or_else(|_| "info".to_owned()),
+    };
+    // RustDDS is chatty at info.
+    let spec = format!("rustdds=warn,ros2_client=warn,{filter}");
+    let _ = env_logger::Builder::new()
+        .parse_filters(&spec)
+        .format_timestamp_millis()
+        .try_init();
+}

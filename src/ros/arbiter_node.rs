@@ -1,0 +1,960 @@
+//! `bagger arbiter`: the ROS 2 node around [`crate::arbiter::Arbiter`].
+//!
+//! One tokio task owns the arbiter, the data set and the recorder, and reacts to observations,
+//! commands, episode events, finished retrains, parameter changes, step deadlines and the 1 Hz
+//! diagnostics tick. Retraining runs on the blocking pool (`spawn_blocking`), never on that
+//! task; its model is swapped in by replacing one `Arc<Model>` between two messages, so a step
+//! sees either the old model or the new one, never a half-trained one.
+//!
+//! Per decided step the node publishes the `command` first, then records the query (if any) and
+//! fsyncs it, then publishes the `decision` that acknowledges it.
+//!
+//! Declared parameters (all settable by `-p` and `--params-file`; `tau` and `k` also at run
+//! time through the parameter services):
+//!
+//! | name | default | meaning |
+//! |---|---|---|
+//! | `tau` | 0.15 | BAgger's bound on `mu + k sigma` |
+//! | `k` | 2.0 | sigmas in the upper confidence bound |
+//! | `mc_samples` | 32 | M, MC-dropout passes per decision |
+//! | `gate` | bagger | bagger, dagger, safedagger, expert, novice |
+//! | `predictor` | mc_dropout | mc_dropout, gp, ensemble |
+//! | `mode` | lockstep | lockstep or realtime |
+//! | `novice_timeout_ms` | 20 | wait for the novice after an observation |
+//! | `expert_timeout_ms` | 500 | wait for the expert after an observation |
+//! | `fallback` | hold | zero or hold |
+//! | `action_low`, `action_high` | [-1,-1], [1,1] | command bounds |
+//! | `obs_dim`, `act_dim` | 11, 2 | lengths of observations and commands |
+//! | `seed` | 0 | per-step randomness and training seeds |
+//! | `record_dir` | "" | bag directory (also `--record-dir`) |
+//! | `record_decisions` | false | record every Decision too |
+//! | `frame_id` | "" | frame of published headers (empty: the observation's) |
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use futures::StreamExt;
+use ros2_client::{NodeOptions, ParameterValue, Publisher};
+use tokio::sync::mpsc;
+
+use super::args::{NodeIdentity, RosArgs};
+use super::diagnostics::{self, RecordingState, Snapshot};
+use super::params::{ParamSet, ParamSpec};
+use super::{init_logging, open_node, publisher, qos, subscription, RosError};
+use crate::arbiter::validate::Bounds;
+use crate::arbiter::{Arbiter, ArbiterConfig, Counters, EpisodeStats, Fallback, Mode, Outcome};
+use crate::core::dataset::Dataset;
+use crate::core::gate::{build_gate, GateConfig};
+use crate::core::learner::{Learner, LearnerConfig};
+use crate::core::model::Model;
+use crate::msgs::{
+    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, Header, Observation,
+    PolicyUpdate, QueriedSample, Source,
+};
+use crate::record::{read_queries, BagWriter, TopicQos, QUERIES_TOPIC};
+
+/// Default node name.
+pub const NODE_NAME: &str = "bagger_arbiter";
+
+/// The arbiter's declared parameters.
+pub fn param_specs() -> Vec<ParamSpec> {
+    use ParameterValue as P;
+    let s = |name, default, description, runtime| ParamSpec {
+        name,
+        default,
+        description,
+        runtime,
+    };
+    vec![
+        s(
+            "tau",
+            P::Double(0.15),
+            "bound on mu + k sigma for the novice to act",
+            true,
+        ),
+        s(
+            "k",
+            P::Double(2.0),
+            "sigmas in the upper confidence bound",
+            true,
+        ),
+        s(
+            "mc_samples",
+            P::Integer(32),
+            "MC-dropout passes per decision (M)",
+            false,
+        ),
+        s(
+            "gate",
+            P::String("bagger".into()),
+            "bagger|dagger|safedagger|expert|novice",
+            false,
+        ),
+        s(
+            "predictor",
+            P::String("mc_dropout".into()),
+            "mc_dropout|gp|ensemble",
+            false,
+        ),
+        s(
+            "mode",
+            P::String("lockstep".into()),
+            "lockstep|realtime",
+            false,
+        ),
+        s(
+            "novice_timeout_ms",
+            P::Double(20.0),
+            "wait for the novice after an observation",
+            false,
+        ),
+        s(
+            "expert_timeout_ms",
+            P::Double(500.0),
+            "wait for the expert after an observation",
+            false,
+        ),
+        s("fallback", P::String("hold".into()), "zero|hold", false),
+        s(
+            "action_low",
+            P::DoubleArray(vec![-1.0, -1.0]),
+            "lower command bounds",
+            false,
+        ),
+        s(
+            "action_high",
+            P::DoubleArray(vec![1.0, 1.0]),
+            "upper command bounds",
+            false,
+        ),
+        s("obs_dim", P::Integer(11), "observation length", false),
+        s("act_dim", P::Integer(2), "command length", false),
+        s(
+            "seed",
+            P::Integer(0),
+            "seed of per-step randomness and training",
+            false,
+        ),
+        s(
+            "record_dir",
+            P::String(String::new()),
+            "bag directory for queries",
+            false,
+        ),
+        s(
+            "record_decisions",
+            P::Boolean(false),
+            "record every Decision too",
+            false,
+        ),
+        s(
+            "frame_id",
+            P::String(String::new()),
+            "frame of published headers",
+            false,
+        ),
+        s(
+            "dagger_beta_schedule",
+            P::String("exponential".into()),
+            "linear|exponential",
+            false,
+        ),
+        s(
+            "dagger_beta_p",
+            P::Double(0.9),
+            "DAgger: beta_i = p^i",
+            false,
+        ),
+        s(
+            "dagger_beta_episodes",
+            P::Integer(50),
+            "DAgger linear: episodes to beta 0",
+            false,
+        ),
+        s(
+            "safe_threshold",
+            P::Double(0.5),
+            "SafeDAgger: P(unsafe) above which the expert acts",
+            false,
+        ),
+        s(
+            "tau_safe",
+            P::Double(0.15),
+            "SafeDAgger: error above which a state is labelled unsafe",
+            false,
+        ),
+        s(
+            "novice_hidden",
+            P::IntegerArray(vec![16, 16]),
+            "hidden widths of the novice MLP",
+            false,
+        ),
+        s(
+            "min_samples",
+            P::Integer(10),
+            "queries needed before the first retrain",
+            false,
+        ),
+    ]
+}
+
+/// What `bagger arbiter` was asked to do.
+#[derive(Debug, Clone, Default)]
+pub struct ArbiterOptions {
+    pub record_dir: Option<PathBuf>,
+    /// A bag directory to rebuild D from; recording carries on into it.
+    pub resume: Option<PathBuf>,
+    /// A model file to start from.
+    pub model: Option<PathBuf>,
+    /// The command line (its `--ros-args` blocks are read).
+    pub argv: Vec<String>,
+}
+
+/// The typed, checked parameters.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub arbiter: ArbiterConfig,
+    pub gate: GateConfig,
+    pub learner: LearnerConfig,
+    pub k: f64,
+    pub predictor: String,
+    pub record_dir: Option<PathBuf>,
+    pub record_decisions: bool,
+    pub frame_id: String,
+}
+
+impl Settings {
+    pub fn from_params(p: &ParamSet) -> Result<Settings, RosError> {
+        let cfg = |what: String| RosError::Config(what);
+        let obs_dim = p.usize("obs_dim")?;
+        let act_dim = p.usize("act_dim")?;
+        let low = p.f64_array("action_low")?;
+        let high = p.f64_array("action_high")?;
+        let bounds = Bounds { low, high };
+        if bounds.dim() != act_dim || !bounds.is_consistent() {
+            return Err(cfg(format!(
+                "action_low/action_high must be {act_dim} pairs with low <= high, got {:?} / {:?}",
+                bounds.low, bounds.high
+            )));
+        }
+        let ms = |name: &str| -> Result<Duration, RosError> {
+            let v = p.f64(name)?;
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(cfg(format!("{name} must be >= 0, got {v}")));
+            }
+            Ok(Duration::from_secs_f64(v / 1e3))
+        };
+        let mode_s = p.string("mode")?;
+        let mode = Mode::parse(&mode_s)
+            .ok_or_else(|| cfg(format!("mode {mode_s:?}: lockstep|realtime")))?;
+        let fb_s = p.string("fallback")?;
+        let fallback =
+            Fallback::parse(&fb_s).ok_or_else(|| cfg(format!("fallback {fb_s:?}: zero|hold")))?;
+        let seed = p.i64("seed")? as u64;
+        let tau = p.f64("tau")?;
+        let k = p.f64("k")?;
+        check_runtime("tau", &ParameterValue::Double(tau)).map_err(cfg)?;
+        check_runtime("k", &ParameterValue::Double(k)).map_err(cfg)?;
+        let gate_s = p.string("gate")?;
+        let gate = GateConfig {
+            gate: gate_s.parse().map_err(|e| cfg(format!("{e}")))?,
+            tau,
+            k,
+            seed,
+            beta_schedule: p.string("dagger_beta_schedule")?,
+            beta_episodes: p.usize("dagger_beta_episodes")? as u32,
+            beta_p: p.f64("dagger_beta_p")?,
+            safe_threshold: p.f64("safe_threshold")?,
+            ..GateConfig::default()
+        };
+        build_gate(&gate).map_err(|e| cfg(e.to_string()))?;
+        let predictor = p.string("predictor")?;
+        let learner = learner_config(p, &gate, &bounds)?;
+        let record_dir = p.string("record_dir")?;
+        Ok(Settings {
+            arbiter: ArbiterConfig {
+                obs_dim,
+                bounds,
+                novice_timeout: ms("novice_timeout_ms")?,
+                expert_timeout: ms("expert_timeout_ms")?,
+                fallback,
+                mode,
+                seed,
+                tau,
+                early_buffer: 32,
+            },
+            gate,
+            learner,
+            k,
+            predictor,
+            record_dir: (!record_dir.is_empty()).then(|| PathBuf::from(record_dir)),
+            record_decisions: p.bool("record_decisions")?,
+            frame_id: p.string("frame_id")?,
+        })
+    }
+}
+
+fn learner_config(
+    p: &ParamSet,
+    gate: &GateConfig,
+    bounds: &Bounds,
+) -> Result<LearnerConfig, RosError> {
+    use crate::core::gate::GateKind;
+    use crate::core::predictor::{EnsembleConfig, GpConfig, McDropoutConfig, PredictorConfig};
+    use crate::core::safety::SafetyConfig;
+    let predictor_s = p.string("predictor")?;
+    let mc_samples = p.usize("mc_samples")?;
+    if mc_samples < 2 {
+        return Err(RosError::Config(format!(
+            "mc_samples must be >= 2, got {mc_samples}"
+        )));
+    }
+    let predictor = match predictor_s.as_str() {
+        "mc_dropout" => PredictorConfig::McDropout(McDropoutConfig {
+            samples: mc_samples,
+            ..McDropoutConfig::default()
+        }),
+        "gp" => PredictorConfig::Gp(GpConfig::default()),
+        "ensemble" => PredictorConfig::Ensemble(EnsembleConfig::default()),
+        other => {
+            return Err(RosError::Config(format!(
+                "predictor {other:?}: mc_dropout|gp|ensemble"
+            )))
+        }
+    };
+    let mut c = LearnerConfig::default();
+    let hidden = match p.get("novice_hidden") {
+        Some(ParameterValue::IntegerArray(h)) => h.clone(),
+        _ => vec![16, 16],
+    };
+    if hidden.is_empty() || hidden.iter().any(|h| *h <= 0) {
+        return Err(RosError::Config(format!(
+            "novice_hidden must be positive widths, got {hidden:?}"
+        )));
+    }
+    c.novice.hidden = hidden.iter().map(|h| *h as usize).collect();
+    // DAgger needs no error predictor; SafeDAgger needs its classifier.
+    c.predictor = match gate.gate {
+        GateKind::Dagger | GateKind::SafeDagger => None,
+        _ => Some(predictor),
+    };
+    if gate.gate == GateKind::SafeDagger {
+        c.safety = Some(SafetyConfig {
+            tau_safe: p.f64("tau_safe")?,
+            ..SafetyConfig::default()
+        });
+    }
+    c.action_low = Some(bounds.low.clone());
+    c.action_high = Some(bounds.high.clone());
+    c.min_samples = p.usize("min_samples")?;
+    Ok(c)
+}
+
+/// The check of a value set at run time (`tau`, `k`); other names are read-only while running.
+fn check_runtime(name: &str, v: &ParameterValue) -> Result<(), String> {
+    match (name, v) {
+        ("tau", ParameterValue::Double(x)) if x.is_finite() => Ok(()),
+        ("k", ParameterValue::Double(x)) if x.is_finite() && *x >= 0.0 => Ok(()),
+        ("tau" | "k", other) => Err(format!(
+            "{name} must be a finite double (k >= 0), got {other:?}"
+        )),
+        _ => Err(format!(
+            "{name} cannot be changed while bagger arbiter runs"
+        )),
+    }
+}
+
+struct Recorder {
+    state: RecordingState,
+    writer: Option<BagWriter>,
+    queries_topic: String,
+    decisions_topic: String,
+    recorded: u64,
+}
+
+impl Recorder {
+    const QUERY_QOS: TopicQos = TopicQos {
+        reliable: true,
+        transient_local: false,
+        depth: qos::DECISION_DEPTH as u32,
+    };
+
+    fn fail(&mut self, e: impl std::fmt::Display) {
+        let path = match &self.state {
+            RecordingState::Ok { path, .. } | RecordingState::Failed { path, .. } => path.clone(),
+            RecordingState::Off => String::new(),
+        };
+        log::error!("recording to {path} failed: {e}; arbitration goes on without it");
+        self.state = RecordingState::Failed {
+            path,
+            error: e.to_string(),
+        };
+        self.writer = None;
+    }
+
+    /// Records and syncs a query. `true` when it is on disk.
+    fn query(&mut self, q: &QueriedSample) -> bool {
+        let Some(w) = self.writer.as_mut() else {
+            return false;
+        };
+        let t = q.header.stamp.as_nanos();
+        let r = w
+            .write(&self.queries_topic, &Self::QUERY_QOS, q, now_ns(), t)
+            .and_then(|_| w.sync());
+        match r {
+            Ok(()) => {
+                self.recorded += 1;
+                if let RecordingState::Ok { queries, .. } = &mut self.state {
+                    *queries = self.recorded;
+                }
+                true
+            }
+            Err(e) => {
+                self.fail(e);
+                false
+            }
+        }
+    }
+
+    fn decision(&mut self, d: &Decision) {
+        let Some(w) = self.writer.as_mut() else {
+            return;
+        };
+        let q = qos::as_recorded(&qos::reliable(qos::DECISION_DEPTH));
+        if let Err(e) = w.write(
+            &self.decisions_topic,
+            &q,
+            d,
+            now_ns(),
+            d.header.stamp.as_nanos(),
+        ) {
+            self.fail(e);
+        }
+    }
+
+    fn checkpoint(&mut self) {
+        let Some(w) = self.writer.as_mut() else {
+            return;
+        };
+        if let Err(e) = w.sync().and_then(|_| w.write_metadata_yaml()) {
+            self.fail(e);
+        }
+    }
+
+    fn close(&mut self) {
+        if let Some(mut w) = self.writer.take() {
+            if let Err(e) = w.close() {
+                log::error!("closing the recording: {e}");
+            }
+        }
+    }
+}
+
+fn now_ns() -> u64 {
+    crate::msgs::Time::now().as_nanos()
+}
+
+struct TrainResult {
+    result: Result<Model, String>,
+    took: Duration,
+    data_len: usize,
+}
+
+struct EpisodeLog {
+    episode: u32,
+    episode_return: Option<f64>,
+    stats: EpisodeStats,
+}
+
+/// Runs the arbiter node until Ctrl-C.
+pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
+    let (ros, _) = RosArgs::parse(&opts.argv)?;
+    init_logging(ros.log_level.as_deref());
+    let id = NodeIdentity::new(&ros, NODE_NAME);
+    let fqn = id.fully_qualified_name();
+    let specs = param_specs();
+    let params = ParamSet::load(&specs, &ros.params, &fqn)?;
+    for (name, origin) in &params.ignored {
+        log::warn!("{origin}: {name} is not a parameter of {NODE_NAME}; ignored");
+    }
+    let settings = Settings::from_params(&params)?;
+
+    // Parameters, with tau and k settable at run time.
+    let (param_tx, mut param_rx) = mpsc::unbounded_channel::<(String, ParameterValue)>();
+    let mut options = NodeOptions::new().enable_rosout(true);
+    for (name, v) in params.iter() {
+        options = options.declare_parameter(name, v.clone());
+    }
+    options = options
+        .parameter_validator(Box::new(check_runtime))
+        .parameter_set_action(Box::new(move |name, v| {
+            param_tx
+                .send((name.to_owned(), v.clone()))
+                .map_err(|_| "the arbiter is shutting down".to_owned())
+        }));
+    let (_ctx, mut node) = open_node(&id, options)?;
+    let remaps = ros.remaps.clone();
+
+    let (obs_topic, obs_sub) = subscription::<Observation>(
+        &mut node,
+        &id,
+        &remaps,
+        "observation",
+        qos::reliable(qos::OBSERVATION_DEPTH),
+    )?;
+    let (_, novice_sub) = subscription::<Command>(
+        &mut node,
+        &id,
+        &remaps,
+        "novice/command",
+        qos::reliable(qos::COMMAND_DEPTH),
+    )?;
+    let (_, expert_sub) = subscription::<Command>(
+        &mut node,
+        &id,
+        &remaps,
+        "expert/command",
+        qos::reliable(qos::COMMAND_DEPTH),
+    )?;
+    let (_, episode_sub) = subscription::<EpisodeEvent>(
+        &mut node,
+        &id,
+        &remaps,
+        "episode",
+        qos::reliable(qos::EPISODE_DEPTH),
+    )?;
+    let (cmd_topic, cmd_pub) = publisher::<Command>(
+        &mut node,
+        &id,
+        &remaps,
+        "command",
+        qos::reliable(qos::COMMAND_DEPTH),
+    )?;
+    let (decision_topic, decision_pub) = publisher::<Decision>(
+        &mut node,
+        &id,
+        &remaps,
+        "decision",
+        qos::reliable(qos::DECISION_DEPTH),
+    )?;
+    let (_, status_pub) =
+        publisher::<ArbiterStatus>(&mut node, &id, &remaps, "arbiter/status", qos::latched())?;
+    let (_, policy_pub) =
+        publisher::<PolicyUpdate>(&mut node, &id, &remaps, "novice/policy", qos::latched())?;
+    let (_, diag_pub) = publisher::<DiagnosticArray>(
+        &mut node,
+        &id,
+        &remaps,
+        "/diagnostics",
+        qos::reliable(qos::DIAGNOSTICS_DEPTH),
+    )?;
+    let queries_topic = id.resolve(QUERIES_TOPIC, &remaps)?;
+
+    let spinner = node.spinner().map_err(RosError::dds)?;
+    tokio::spawn(async move {
+        if let Err(e) = spinner.spin().await {
+            log::error!("spinner stopped: {e:?}");
+        }
+    });
+
+    // D, from the recording being resumed.
+    let obs_dim = settings.arbiter.obs_dim;
+    let act_dim = settings.arbiter.bounds.dim();
+    let mut data = Dataset::new(obs_dim, act_dim);
+    let mut next_version: u64 = 1;
+    let mut prior_files = Vec::new();
+    let mut queries_total: u64 = 0;
+    if let Some(dir) = &opts.resume {
+        let (qs, bag) = read_queries(dir)?;
+        let mut skipped = 0usize;
+        for q in &qs {
+            next_version = next_version.max(q.model_version + 1);
+            if data.push(&q.observation, &q.expert_action).is_err() {
+                skipped += 1;
+            }
+        }
+        queries_total = data.len() as u64;
+        log::info!(
+            "resumed {} queries from {} ({} files{}{})",
+            data.len(),
+            dir.display(),
+            bag.files.len(),
+            if bag.files.iter().any(|f| f.truncated) {
+                ", one cut off by a crash"
+            } else {
+                ""
+            },
+            if skipped > 0 {
+                format!(", {skipped} of the wrong size skipped")
+            } else {
+                String::new()
+            },
+        );
+        prior_files = bag.files;
+    }
+
+    // Recording.
+    let record_dir = opts
+        .resume
+        .clone()
+        .or_else(|| opts.record_dir.clone())
+        .or_else(|| settings.record_dir.clone());
+    let mut rec = Recorder {
+        state: RecordingState::Off,
+        writer: None,
+        queries_topic,
+        decisions_topic: decision_topic.clone(),
+        recorded: 0,
+    };
+    if let Some(dir) = &record_dir {
+        match BagWriter::create(dir, prior_files) {
+            Ok(w) => {
+                log::info!("recording queries to {}", w.path().display());
+                rec.state = RecordingState::Ok {
+                    path: w.path().display().to_string(),
+                    queries: 0,
+                };
+                rec.writer = Some(w);
+            }
+            Err(e) => {
+                rec.state = RecordingState::Ok {
+                    path: dir.display().to_string(),
+                    queries: 0,
+                };
+                rec.fail(e);
+            }
+        }
+    }
+
+    let gate = build_gate(&settings.gate).map_err(|e| RosError::Config(e.to_string()))?;
+    let mut arb = Arbiter::new(settings.arbiter.clone(), gate);
+    let mut gate_cfg = settings.gate.clone();
+
+    if let Some(path) = &opts.model {
+        let m =
+            Model::load(path).map_err(|e| RosError::Model(format!("{}: {e}", path.display())))?;
+        if m.obs_dim() != obs_dim || m.act_dim() != act_dim {
+            return Err(RosError::Model(format!(
+                "{}: model is {}->{}, the parameters say {obs_dim}->{act_dim}",
+                path.display(),
+                m.obs_dim(),
+                m.act_dim()
+            )));
+        }
+        next_version = next_version.max(m.version + 1);
+        log::info!("model version {} from {}", m.version, path.display());
+        publish_policy(&policy_pub, &m);
+        arb.set_model(Some(Arc::new(m)));
+    }
+
+    let learner = Arc::new(Learner::new(settings.learner.clone()));
+    let (train_tx, mut train_rx) = mpsc::unbounded_channel::<TrainResult>();
+    let mut training = false;
+    let mut train_again = false;
+    let mut waiting_logs: Vec<EpisodeLog> = Vec::new();
+    let mut last_episode_processed: i64 = -1;
+    let mut last_retrain_s = 0.0;
+    let seed = settings.arbiter.seed;
+    let mode = settings.arbiter.mode;
+
+    let start_training = |data: &Dataset, version: u64, training: &mut bool| {
+        *training = true;
+        let d = data.clone();
+        let l = Arc::clone(&learner);
+        let tx = train_tx.clone();
+        let train_seed = crate::core::rng::derive(seed, version);
+        tokio::task::spawn_blocking(move || {
+            let t0 = Instant::now();
+            let result = l
+                .train(&d, version, train_seed)
+                .map(|(m, _)| m)
+                .map_err(|e| e.to_string());
+            let _ = tx.send(TrainResult {
+                result,
+                took: t0.elapsed(),
+                data_len: d.len(),
+            });
+        });
+    };
+    if data.len() >= settings.learner.min_samples.max(2) && arb.model().is_none() {
+        log::info!("training on the {} resumed queries", data.len());
+        start_training(&data, next_version, &mut training);
+    }
+
+    let status =
+        |arb: &Arbiter, lep: i64, d: usize, qt: u64, rs: f64, rec: &Recorder| ArbiterStatus {
+            header: Header::now(&settings.frame_id),
+            model_version: arb.model_version(),
+            last_episode_processed: lep,
+            dataset_size: d as u64,
+            queries_total: qt,
+            last_retrain_s: rs,
+            gate: arb.gate_name().to_owned(),
+            predictor: settings.predictor.clone(),
+            recording_ok: !matches!(rec.state, RecordingState::Failed { .. }),
+        };
+    publish_status(
+        &status_pub,
+        status(
+            &arb,
+            last_episode_processed,
+            data.len(),
+            queries_total,
+            0.0,
+            &rec,
+        ),
+    );
+    log::info!(
+        "{fqn} up: {obs_topic} -> {cmd_topic} (+ {decision_topic}); gate {} tau {} k {}; {} mode",
+        arb.gate_name(),
+        gate_cfg.tau,
+        gate_cfg.k,
+        mode.as_str()
+    );
+
+    let obs_stream = obs_sub.async_stream();
+    tokio::pin!(obs_stream);
+    let novice_stream = novice_sub.async_stream();
+    tokio::pin!(novice_stream);
+    let expert_stream = expert_sub.async_stream();
+    tokio::pin!(expert_stream);
+    let episode_stream = episode_sub.async_stream();
+    tokio::pin!(episode_stream);
+    let mut diag_tick = tokio::time::interval(Duration::from_secs(1));
+    diag_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut prev_counters = Counters::default();
+    let mut last_source: Option<Source> = None;
+    let mut last_obs: Option<Instant> = None;
+    let mut last_novice: Option<Instant> = None;
+    let mut last_expert: Option<Instant> = None;
+    let mut malformed: u64 = 0;
+    let mut last_latency: Option<Duration> = None;
+    let mut max_latency = Duration::ZERO;
+    let ctrl_c = tokio::signal::ctrl_c();
+    tokio::pin!(ctrl_c);
+
+    // Sends one step's outcome: command, then the query on disk, then the decision.
+    let emit = |o: Outcome,
+                rec: &mut Recorder,
+                data: &mut Dataset,
+                queries_total: &mut u64,
+                last_source: &mut Option<Source>| {
+        let mut cmd = o.command;
+        let mut decision = o.decision;
+        if !settings.frame_id.is_empty() {
+            cmd.header.frame_id = settings.frame_id.clone();
+            decision.header.frame_id = settings.frame_id.clone();
+        }
+        if let Err(e) = cmd_pub.publish(cmd) {
+            log::error!("publishing a command: {e:?}");
+        }
+        if let Some(q) = &o.query {
+            rec.query(q);
+            if let Err(e) = data.push(&q.observation, &q.expert_action) {
+                log::warn!("query not added to D: {e}");
+            }
+            *queries_total += 1;
+        }
+        if settings.record_decisions {
+            rec.decision(&decision);
+        }
+        *last_source = Source::from_code(decision.source);
+        if let Err(e) = decision_pub.publish(decision) {
+            log::error!("publishing a decision: {e:?}");
+        }
+        o.latency
+    };
+
+    loop {
+        let deadline = arb.next_deadline();
+        let sleep = async {
+            match deadline {
+                Some(d) => tokio::time::sleep_until(tokio::time::Instant::from_std(d)).await,
+                None => std::future::pending().await,
+            }
+        };
+        let mut outs: Vec<Outcome> = Vec::new();
+        tokio::select! {
+            biased;
+            _ = &mut ctrl_c => break,
+            Some(r) = obs_stream.next() => match r {
+                Ok((o, _)) => {
+                    let now = Instant::now();
+                    last_obs = Some(now);
+                    outs = arb.on_observation(o, now);
+                }
+                Err(e) => { malformed += 1; log::warn!("unreadable observation: {e:?}"); }
+            },
+            Some(r) = expert_stream.next() => match r {
+                Ok((c, _)) => {
+                    let now = Instant::now();
+                    last_expert = Some(now);
+                    outs.extend(arb.on_expert(c, now));
+                }
+                Err(e) => { malformed += 1; log::warn!("unreadable expert command: {e:?}"); }
+            },
+            Some(r) = novice_stream.next() => match r {
+                Ok((c, _)) => {
+                    let now = Instant::now();
+                    last_novice = Some(now);
+                    outs.extend(arb.on_novice(c, now));
+                }
+                Err(e) => { malformed += 1; log::warn!("unreadable novice command: {e:?}"); }
+            },
+            _ = sleep => outs.extend(arb.poll(Instant::now())),
+            Some(r) = episode_stream.next() => match r {
+                Ok((ev, _)) if ev.kind == EpisodeEvent::START => outs = arb.start_episode(ev.episode),
+                Ok((ev, _)) if ev.kind == EpisodeEvent::END => {
+                    let (o, stats) = arb.end_episode(ev.episode, Instant::now());
+                    for x in o {
+                        let l = emit(x, &mut rec, &mut data, &mut queries_total, &mut last_source);
+                        last_latency = Some(l);
+                    }
+                    rec.checkpoint();
+                    waiting_logs.push(EpisodeLog { episode: ev.episode, episode_return: Some(ev.episode_return), stats });
+                    let processed = ev.episode as i64;
+                    if data.len() < settings.learner.min_samples.max(2) || settings.gate.gate == crate::core::gate::GateKind::ExpertOnly && !settings.gate.expert_label {
+                        // Nothing to learn from.
+                        last_episode_processed = last_episode_processed.max(processed);
+                        flush_logs(&mut waiting_logs, arb.model_version(), None);
+                        publish_status(&status_pub, status(&arb, last_episode_processed, data.len(), queries_total, last_retrain_s, &rec));
+                    } else {
+                        if mode == Mode::Realtime {
+                            last_episode_processed = last_episode_processed.max(processed);
+                            publish_status(&status_pub, status(&arb, last_episode_processed, data.len(), queries_total, last_retrain_s, &rec));
+                        }
+                        if training {
+                            train_again = true;
+                        } else {
+                            start_training(&data, next_version, &mut training);
+                        }
+                    }
+                }
+                Ok(_) => log::warn!("episode event of unknown kind"),
+                Err(e) => { malformed += 1; log::warn!("unreadable episode event: {e:?}"); }
+            },
+            Some(t) = train_rx.recv() => {
+                training = false;
+                last_retrain_s = t.took.as_secs_f64();
+                match t.result {
+                    Ok(m) => {
+                        log::debug!("model {} trained on {} samples in {:.3} s", m.version, t.data_len, last_retrain_s);
+                        next_version = m.version + 1;
+                        publish_policy(&policy_pub, &m);
+                        arb.set_model(Some(Arc::new(m)));
+                    }
+                    Err(e) => log::error!("retraining on {} samples failed: {e}; keeping model {}", t.data_len, arb.model_version()),
+                }
+                if let Some(last) = waiting_logs.iter().map(|l| l.episode as i64).max() {
+                    last_episode_processed = last_episode_processed.max(last);
+                }
+                flush_logs(&mut waiting_logs, arb.model_version(), Some(t.took));
+                if train_again {
+                    train_again = false;
+                    start_training(&data, next_version, &mut training);
+                }
+                if !training || mode == Mode::Realtime {
+                    publish_status(&status_pub, status(&arb, last_episode_processed, data.len(), queries_total, last_retrain_s, &rec));
+                }
+            },
+            Some((name, v)) = param_rx.recv() => {
+                let mut g = gate_cfg.clone();
+                match (name.as_str(), &v) {
+                    ("tau", ParameterValue::Double(x)) => g.tau = *x,
+                    ("k", ParameterValue::Double(x)) => g.k = *x,
+                    _ => {}
+                }
+                match build_gate(&g) {
+                    Ok(gate) => {
+                        log::info!("{name} = {v:?}: gate rebuilt");
+                        arb.set_gate(gate, g.tau);
+                        gate_cfg = g;
+                    }
+                    Err(e) => log::error!("{name} = {v:?} refused by the gate: {e}"),
+                }
+            },
+            _ = diag_tick.tick() => {
+                let now = Instant::now();
+                let rec_state = rec.state.clone();
+                let snap = Snapshot {
+                    node_fqn: &fqn,
+                    counters: arb.counters(),
+                    previous: &prev_counters,
+                    last_source,
+                    model_version: arb.model_version(),
+                    dataset_size: data.len(),
+                    retraining: training,
+                    gate: arb.gate_name(),
+                    tau: gate_cfg.tau,
+                    k: gate_cfg.k,
+                    observation_age: last_obs.map(|t| now - t),
+                    novice_age: last_novice.map(|t| now - t),
+                    expert_age: last_expert.map(|t| now - t),
+                    malformed_messages: malformed,
+                    recording: &rec_state,
+                    last_latency,
+                    max_latency: (max_latency > Duration::ZERO).then_some(max_latency),
+                };
+                if let Err(e) = diag_pub.publish(diagnostics::build(&snap)) {
+                    log::warn!("publishing diagnostics: {e:?}");
+                }
+                prev_counters = arb.counters().clone();
+            },
+        }
+        for o in outs {
+            let l = emit(o, &mut rec, &mut data, &mut queries_total, &mut last_source);
+            last_latency = Some(l);
+            max_latency = max_latency.max(l);
+        }
+    }
+    if let Some(o) = arb.flush(Instant::now()) {
+        emit(o, &mut rec, &mut data, &mut queries_total, &mut last_source);
+    }
+    rec.close();
+    log::info!(
+        "stopped after {} steps, {} queries",
+        arb.counters().steps,
+        queries_total
+    );
+    Ok(())
+}
+
+fn flush_logs(logs: &mut Vec<EpisodeLog>, version: u64, retrain: Option<Duration>) {
+    for l in logs.drain(..) {
+        log::info!(
+            "episode {:>4}  return {:>9}  steps {:>5}  queries {:>4}  expert share {:>5.1}%  fallback {:>3}  retrain {:>7}  model v{}",
+            l.episode,
+            l.episode_return.map_or("-".to_owned(), |r| format!("{r:.2}")),
+            l.stats.steps,
+            l.stats.queries,
+            100.0 * l.stats.expert_share(),
+            l.stats.fallback,
+            retrain.map_or("-".to_owned(), |d| format!("{:.3}s", d.as_secs_f64())),
+            version,
+        );
+    }
+}
+
+fn publish_status(p: &Publisher<ArbiterStatus>, s: ArbiterStatus) {
+    if let Err(e) = p.publish(s) {
+        log::error!("publishing the status: {e:?}");
+    }
+}
+
+fn publish_policy(p: &Publisher<PolicyUpdate>, m: &Model) {
+    match m.novice.to_bytes() {
+        Ok(bytes) => {
+            let u = PolicyUpdate {
+                header: Header::now(""),
+                model_version: m.version,
+                format: PolicyUpdate::FORMAT_SAFETENSORS_V1.to_owned(),
+                model: bytes,
+            };
+            if let Err(e) = p.publish(u) {
+                log::error!("publishing policy {}: {e:?}", m.version);
+            }
+        }
+        Err(e) => log::error!("serialising policy {}: {e}", m.version),
+    }
+}

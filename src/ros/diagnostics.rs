@@ -1,0 +1,221 @@
+//! The arbiter's `/diagnostics` (diagnostic_msgs/DiagnosticArray), once a second.
+//!
+//! Two statuses, named after the node: `<fqn>: arbitration` (the source in control, counts of
+//! steps, queries, fallbacks and rejected inputs, input ages, model version) and
+//! `<fqn>: recording` (OK while recording, ERROR when the recording directory cannot be written;
+//! arbitration goes on regardless).
+
+use std::time::Duration;
+
+use crate::arbiter::Counters;
+use crate::msgs::{DiagnosticArray, DiagnosticStatus, Header, KeyValue, Source};
+
+/// The recorder's state.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RecordingState {
+    /// No recording directory configured.
+    Off,
+    Ok {
+        path: String,
+        queries: u64,
+    },
+    Failed {
+        path: String,
+        error: String,
+    },
+}
+
+/// What the diagnostics report, gathered by the node.
+#[derive(Debug, Clone)]
+pub struct Snapshot<'a> {
+    pub node_fqn: &'a str,
+    pub counters: &'a Counters,
+    /// Counters at the previous report (to tell recent fallbacks from old ones).
+    pub previous: &'a Counters,
+    pub last_source: Option<Source>,
+    pub model_version: u64,
+    pub dataset_size: usize,
+    pub retraining: bool,
+    pub gate: &'a str,
+    pub tau: f64,
+    pub k: f64,
+    pub observation_age: Option<Duration>,
+    pub novice_age: Option<Duration>,
+    pub expert_age: Option<Duration>,
+    pub malformed_messages: u64,
+    pub recording: &'a RecordingState,
+    pub last_latency: Option<Duration>,
+    pub max_latency: Option<Duration>,
+}
+
+fn kv(key: &str, value: impl ToString) -> KeyValue {
+    KeyValue {
+        key: key.to_owned(),
+        value: value.to_string(),
+    }
+}
+
+fn age(d: Option<Duration>) -> String {
+    d.map_or_else(
+        || "never".to_owned(),
+        |d| format!("{:.1}", d.as_secs_f64() * 1e3),
+    )
+}
+
+/// Builds the DiagnosticArray for one report.
+pub fn build(s: &Snapshot<'_>) -> DiagnosticArray {
+    let c = s.counters;
+    let recent_fallbacks = c.fallback.saturating_sub(s.previous.fallback);
+    let recent_rejected: u64 = c.rejected.values().sum::<u64>()
+        - s.previous
+            .rejected
+            .values()
+            .sum::<u64>()
+            .min(c.rejected.values().sum::<u64>());
+    let (level, message) = if recent_fallbacks > 0 {
+        (
+            DiagnosticStatus::WARN,
+            format!("{recent_fallbacks} fallback commands in the last report period"),
+        )
+    } else if recent_rejected > 0 {
+        (
+            DiagnosticStatus::WARN,
+            format!("{recent_rejected} inputs rejected in the last report period"),
+        )
+    } else {
+        (
+            DiagnosticStatus::OK,
+            match s.last_source {
+                Some(src) => format!("{} in control", src.as_str()),
+                None => "waiting for observations".to_owned(),
+            },
+        )
+    };
+    let mut values = vec![
+        kv(
+            "source_in_control",
+            s.last_source.map_or("NONE", Source::as_str),
+        ),
+        kv("steps", c.steps),
+        kv("novice_steps", c.novice),
+        kv("expert_steps", c.expert),
+        kv("fallback_steps", c.fallback),
+        kv("queries", c.queries),
+        kv("model_version", s.model_version),
+        kv("dataset_size", s.dataset_size),
+        kv("retraining", s.retraining),
+        kv("gate", s.gate),
+        kv("tau", s.tau),
+        kv("k", s.k),
+        kv("observation_age_ms", age(s.observation_age)),
+        kv("novice_command_age_ms", age(s.novice_age)),
+        kv("expert_command_age_ms", age(s.expert_age)),
+        kv("duplicate_observations", c.duplicate_observations),
+        kv("out_of_order_observations", c.out_of_order_observations),
+        kv("stale_commands", c.stale_commands),
+        kv("duplicate_commands", c.duplicate_commands),
+        kv("early_commands_dropped", c.early_commands_dropped),
+        kv("malformed_messages", s.malformed_messages),
+        kv("last_latency_ms", age(s.last_latency)),
+        kv("max_latency_ms", age(s.max_latency)),
+    ];
+    for (k, v) in &c.rejected {
+        values.push(kv(&format!("rejected.{k}"), v));
+    }
+    for (k, v) in &c.reasons {
+        values.push(kv(&format!("reason.{k}"), v));
+    }
+    let arbitration = DiagnosticStatus {
+        level,
+        name: format!("{}: arbitration", s.node_fqn),
+        message,
+        hardware_id: s.node_fqn.to_owned(),
+        values,
+    };
+    let recording = match s.recording {
+        RecordingState::Off => DiagnosticStatus {
+            level: DiagnosticStatus::OK,
+            name: format!("{}: recording", s.node_fqn),
+            message: "off (no recording directory)".into(),
+            hardware_id: s.node_fqn.to_owned(),
+            values: vec![kv("state", "off")],
+        },
+        RecordingState::Ok { path, queries } => DiagnosticStatus {
+            level: DiagnosticStatus::OK,
+            name: format!("{}: recording", s.node_fqn),
+            message: format!("recording to {path}"),
+            hardware_id: s.node_fqn.to_owned(),
+            values: vec![
+                kv("state", "ok"),
+                kv("path", path),
+                kv("queries_recorded", queries),
+            ],
+        },
+        RecordingState::Failed { path, error } => DiagnosticStatus {
+            level: DiagnosticStatus::ERROR,
+            name: format!("{}: recording", s.node_fqn),
+            message: format!("NOT recording: {error}"),
+            hardware_id: s.node_fqn.to_owned(),
+            values: vec![kv("state", "error"), kv("path", path), kv("error", error)],
+        },
+    };
+    DiagnosticArray {
+        header: Header::now(""),
+        status: vec![arbitration, recording],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn snap<'a>(c: &'a Counters, p: &'a Counters, r: &'a RecordingState) -> Snapshot<'a> {
+        Snapshot {
+            node_fqn: "/bagger_arbiter",
+            counters: c,
+            previous: p,
+            last_source: Some(Source::Expert),
+            model_version: 2,
+            dataset_size: 10,
+            retraining: false,
+            gate: "bagger",
+            tau: 0.15,
+            k: 2.0,
+            observation_age: Some(Duration::from_millis(3)),
+            novice_age: None,
+            expert_age: None,
+            malformed_messages: 0,
+            recording: r,
+            last_latency: None,
+            max_latency: None,
+        }
+    }
+
+    #[test]
+    fn levels() {
+        let prev = Counters::default();
+        let mut c = Counters {
+            steps: 5,
+            expert: 5,
+            ..Default::default()
+        };
+        let a = build(&snap(&c, &prev, &RecordingState::Off));
+        assert_eq!(a.status[0].level, DiagnosticStatus::OK);
+        assert_eq!(a.status[1].level, DiagnosticStatus::OK);
+        c.fallback = 1;
+        let failed = RecordingState::Failed {
+            path: "/x".into(),
+            error: "denied".into(),
+        };
+        let a = build(&snap(&c, &prev, &failed));
+        assert_eq!(a.status[0].level, DiagnosticStatus::WARN);
+        assert_eq!(a.status[1].level, DiagnosticStatus::ERROR);
+        assert!(a.status[0]
+            .values
+            .iter()
+            .any(|kv| kv.key == "fallback_steps" && kv.value == "1"));
+        // The same fallback one report later is no longer news.
+        let a = build(&snap(&c, &c.clone(), &RecordingState::Off));
+        assert_eq!(a.status[0].level, DiagnosticStatus::OK);
+    }
+}
