@@ -1,0 +1,24 @@
+# bagger parameters for MuJoCo Reacher (paper settings: psi MLP 2x16, dropout 0.2, M = 32, tau 0.15).
+# The keys match the nodes in any namespace (-r __ns:=/robot1 included).
+/**/bagger_arbiter:
+  ros__parameters:
+    gate: bagger
+    predictor: mc_dropout
+    tau: 0.15
+    k: 2.0
+    mc_samples: 32
+    mode: lockstep
+    obs_dim: 11
+    act_dim: 2
+    action_low: [-1.0, -1.0]
+    action_high: [1.0, 1.0]
+    novice_hidden: [16, 16]
+    novice_timeout_ms: 20.0
+    expert_timeout_ms: 500.0
+    fallback: hold
+    seed: 0
+    min_samples: 10
+    record_decisions: false
+/**/bagger_novice:
+  ros__parameters:
+    obs_dim: 11
