@@ -31,6 +31,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "unexpected argument {first:?} (ROS arguments go after --ros-args)"
         );
     }
+    // ros2-client checks ROS_DISTRO against the distribution it speaks (Jazzy); set it before
+    // any thread exists.
+    if std::env::var_os("ROS_DISTRO").is_none() {
+        std::env::set_var("ROS_DISTRO", "jazzy");
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

@@ -486,8 +486,16 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     for (name, v) in params.iter() {
         options = options.declare_parameter(name, v.clone());
     }
+    let initial: std::collections::BTreeMap<String, ParameterValue> =
+        params.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     options = options
-        .parameter_validator(Box::new(check_runtime))
+        .parameter_validator(Box::new(move |name, v| {
+            // The declared values themselves pass (ros2-client validates them at creation).
+            if initial.get(name) == Some(v) {
+                return Ok(());
+            }
+            check_runtime(name, v)
+        }))
         .parameter_set_action(Box::new(move |name, v| {
             param_tx
                 .send((name.to_owned(), v.clone()))
@@ -863,7 +871,10 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 match (name.as_str(), &v) {
                     ("tau", ParameterValue::Double(x)) => g.tau = *x,
                     ("k", ParameterValue::Double(x)) => g.k = *x,
-                    _ => {}
+                    _ => continue, // declarations at start-up: nothing changes
+                }
+                if g == gate_cfg {
+                    continue;
                 }
                 match build_gate(&g) {
                     Ok(gate) => {

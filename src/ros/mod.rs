@@ -166,7 +166,7 @@ pub fn init_logging(level: Option<&str>) {
         None => std::env::var("RUST_LOG").unwrap_or_else(|_| "info".to_owned()),
     };
     // RustDDS is chatty at info.
-    let spec = format!("rustdds=warn,ros2_client=warn,{filter}");
+    let spec = format!("rustdds=error,ros2_client=warn,{filter}");
     let _ = env_logger::Builder::new()
         .parse_filters(&spec)
         .format_timestamp_millis()

@@ -71,7 +71,12 @@ pub async fn run_novice(opts: NoviceOptions) -> Result<(), RosError> {
     for (name, v) in params.iter() {
         options = options.declare_parameter(name, v.clone());
     }
-    options = options.parameter_validator(Box::new(|name, _| {
+    let initial: std::collections::BTreeMap<String, ParameterValue> =
+        params.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    options = options.parameter_validator(Box::new(move |name, v| {
+        if initial.get(name) == Some(v) {
+            return Ok(());
+        }
         Err(format!("{name} cannot be changed while bagger novice runs"))
     }));
     let (_ctx, mut node) = open_node(&id, options)?;
