@@ -16,7 +16,10 @@ fn rclpy_end_to_end() {
     let has_msgs = python.exists()
         && Command::new(&python)
             .args(["-c", "import rclpy, bagger_msgs.msg, mcap_ros2, rosbags"])
-            .env("HOME", std::env::var("HOME").unwrap_or_else(|_| "/tmp".into()))
+            .env(
+                "HOME",
+                std::env::var("HOME").unwrap_or_else(|_| "/tmp".into()),
+            )
             .status()
             .map(|s| s.success())
             .unwrap_or(false);
@@ -33,7 +36,10 @@ fn rclpy_end_to_end() {
         .args(["-m", "pytest", "-x", "-q", "-p", "no:cacheprovider"])
         .arg(root.join("tests/python/test_ros_e2e.py"))
         .env("BAGGER_BIN", env!("CARGO_BIN_EXE_bagger"))
-        .env("HOME", std::env::var("HOME").unwrap_or_else(|_| "/tmp".into()))
+        .env(
+            "HOME",
+            std::env::var("HOME").unwrap_or_else(|_| "/tmp".into()),
+        )
         .current_dir(root)
         .status()
         .expect("running pytest in a network namespace");
