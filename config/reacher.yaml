@@ -1,4 +1,5 @@
 # bagger parameters for MuJoCo Reacher (paper settings: psi MLP 2x16, dropout 0.2, M = 32, tau 0.15).
+# Observation: Gymnasium Reacher-v5 (10 numbers; the paper's v2 had 11, with a constant z).
 # The keys match the nodes in any namespace (-r __ns:=/robot1 included).
 /**/bagger_arbiter:
   ros__parameters:
@@ -8,7 +9,7 @@
     k: 2.0
     mc_samples: 32
     mode: lockstep
-    obs_dim: 11
+    obs_dim: 10
     act_dim: 2
     action_low: [-1.0, -1.0]
     action_high: [1.0, 1.0]
@@ -21,4 +22,4 @@
     record_decisions: false
 /**/bagger_novice:
   ros__parameters:
-    obs_dim: 11
+    obs_dim: 10

@@ -24,7 +24,7 @@
 //! | `expert_timeout_ms` | 500 | wait for the expert after an observation |
 //! | `fallback` | hold | zero or hold |
 //! | `action_low`, `action_high` | [-1,-1], [1,1] | command bounds |
-//! | `obs_dim`, `act_dim` | 11, 2 | lengths of observations and commands |
+//! | `obs_dim`, `act_dim` | 10, 2 | lengths of observations and commands |
 //! | `seed` | 0 | per-step randomness and training seeds |
 //! | `record_dir` | "" | bag directory (also `--record-dir`) |
 //! | `record_decisions` | false | record every Decision too |
@@ -128,7 +128,7 @@ pub fn param_specs() -> Vec<ParamSpec> {
             "upper command bounds",
             false,
         ),
-        s("obs_dim", P::Integer(11), "observation length", false),
+        s("obs_dim", P::Integer(10), "observation length", false),
         s("act_dim", P::Integer(2), "command length", false),
         s(
             "seed",

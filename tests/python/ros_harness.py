@@ -20,7 +20,7 @@ from bagger_msgs.msg import ArbiterStatus, Command, Decision, EpisodeEvent, Obse
 from diagnostic_msgs.msg import DiagnosticArray
 
 REPO = Path(__file__).resolve().parents[2]
-OBS_DIM = 11
+OBS_DIM = 10
 ACT_DIM = 2
 
 
