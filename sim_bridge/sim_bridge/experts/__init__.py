@@ -9,9 +9,9 @@ from .reacher_ik import ReacherIK
 
 
 def _hopper() -> Expert:
-    from .hopper_mpc import make_hopper_expert
+    from .hopper_linear import HopperLinear
 
-    return make_hopper_expert()
+    return HopperLinear.load()
 
 
 EXPERTS: dict[str, Callable[[], Expert]] = {"reacher": ReacherIK, "hopper": _hopper}
