@@ -22,9 +22,8 @@ use bagger::core::learner::{Learner, LearnerConfig};
 use bagger::core::predictor::ErrorPredictor;
 use bagger::core::rng::step_key;
 use bagger::msgs::{Command, Header, Observation, RosMessage, Time};
-use bagger::replay::bag::{
-    assemble_steps, encode_cdr, read_bag_bytes, ros2msg_schema, BagOptions, Step,
-};
+use bagger::record::{encode as encode_cdr, schema_text as ros2msg_schema};
+use bagger::replay::bag::{assemble_steps, read_bag_bytes, BagOptions, Step};
 use bagger::replay::engine::{replay, NoviceSource};
 
 const N: usize = 20_000;

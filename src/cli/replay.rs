@@ -10,11 +10,13 @@ use anyhow::{anyhow, Context};
 use bagger::core::gate::{build_gate, GateConfig, GateKind};
 use bagger::core::learner::{Learner, LearnerConfig};
 use bagger::core::model::Model;
+use bagger::record::{BagWriter, TopicQos};
+use bagger::replay::bag::Step;
 use bagger::replay::bag::{BagOptions, JointField, MsgType};
 use bagger::replay::calibrate::conformal_k;
+use bagger::replay::engine::Replayed;
 use bagger::replay::engine::{decision_msg, replay, summarize, NoviceSource};
 use bagger::replay::load::{dataset_from_steps, held_out, load_bags};
-use bagger::replay::out::DecisionWriter;
 use bagger::replay::plot::{self, Color, Panel, Series};
 use bagger::replay::sweep::{self, StepEval};
 
@@ -253,12 +255,13 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
     pb.finish_and_clear();
 
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}", args.out.display()))?;
-    let dpath = args.out.join("decisions.mcap");
-    let mut w = DecisionWriter::create(&dpath, &args.decision_topic)?;
-    for (s, r) in loaded.steps.iter().zip(&replayed) {
-        w.write(&decision_msg(s, r, model.version), s.log_time)?;
-    }
-    w.finish()?;
+    let dpath = write_decisions(
+        &args.out.join("decisions"),
+        &args.decision_topic,
+        &loaded.steps,
+        &replayed,
+        model.version,
+    )?;
 
     let mut summary = summarize(
         gate.as_ref(),
@@ -437,6 +440,51 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("{}", spath.display()))?;
     println!("wrote {} and {}", dpath.display(), spath.display());
     Ok(())
+}
+
+/// Writes the decisions as a rosbag2 bag directory (the recorder's format: `<dir>/<name>_0.mcap`
+/// and `metadata.yaml`), each with its observation's log time; a previous replay's output there
+/// is replaced. Returns the MCAP file.
+fn write_decisions(
+    dir: &std::path::Path,
+    topic: &str,
+    steps: &[Step],
+    replayed: &[Replayed],
+    version: u64,
+) -> anyhow::Result<PathBuf> {
+    if dir.exists() {
+        let entries: Vec<PathBuf> = std::fs::read_dir(dir)
+            .with_context(|| format!("{}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .collect();
+        let ours = |p: &PathBuf| {
+            p.extension().is_some_and(|x| x == "mcap")
+                || p.file_name().is_some_and(|n| n == "metadata.yaml")
+        };
+        if let Some(other) = entries.iter().find(|p| !ours(p)) {
+            return Err(anyhow!(
+                "{}: not a previous replay's output ({} is there); choose another --out",
+                dir.display(),
+                other.display()
+            ));
+        }
+        for p in entries {
+            std::fs::remove_file(&p).with_context(|| format!("{}", p.display()))?;
+        }
+    }
+    let mut w = BagWriter::create(dir, Vec::new())?;
+    let qos = TopicQos {
+        reliable: true,
+        transient_local: false,
+        depth: 100,
+    };
+    for (s, r) in steps.iter().zip(replayed) {
+        let d = decision_msg(s, r, version);
+        w.write(topic, &qos, &d, s.log_time, s.stamp)?;
+    }
+    let path = w.path().to_owned();
+    w.close()?;
+    Ok(path)
 }
 
 fn write_sweep_plot(

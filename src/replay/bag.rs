@@ -39,9 +39,7 @@ use std::path::Path;
 use byteorder::{BigEndian, LittleEndian};
 use serde::de::DeserializeOwned;
 
-use crate::msgs::{
-    Command, Decision, Float64MultiArray, JointState, Observation, QueriedSample, RosMessage,
-};
+use crate::msgs::{Command, Decision, Float64MultiArray, JointState, Observation, QueriedSample};
 
 /// A fault in one bag. `Display` is one line that starts with the file name.
 #[derive(Debug, thiserror::Error)]
@@ -977,32 +975,4 @@ fn match_commands(
         }
     }
     out
-}
-
-/// Builds the ros2msg schema text of `M`: its definition, then each dependency after a line of
-/// 80 `=` and `MSG: package/Name`, as rosbag2 writes it.
-pub fn ros2msg_schema<M: RosMessage>() -> String {
-    let mut s = M::DEFINITION.trim_end().to_owned();
-    s.push('\n');
-    for d in M::DEPENDENCIES {
-        if let Some(def) = crate::msgs::dependency_definition(d) {
-            s.push_str(&"=".repeat(80));
-            s.push_str("\nMSG: ");
-            s.push_str(d);
-            s.push('\n');
-            s.push_str(def.trim_end());
-            s.push('\n');
-        }
-    }
-    s
-}
-
-/// Encodes `m` as a CDR little-endian payload with its encapsulation header.
-pub fn encode_cdr<M: serde::Serialize>(m: &M) -> Result<Vec<u8>, DecodeError> {
-    let body =
-        cdr_encoding::to_vec::<_, LittleEndian>(m).map_err(|e| DecodeError::Cdr(e.to_string()))?;
-    let mut v = Vec::with_capacity(body.len() + 4);
-    v.extend_from_slice(&[0x00, 0x01, 0x00, 0x00]);
-    v.extend_from_slice(&body);
-    Ok(v)
 }

@@ -16,7 +16,7 @@
 
 use std::collections::HashMap;
 
-use crate::core::gate::{Actor, Gate, GateDecision, StepInput};
+use crate::core::gate::{Actor, Gate, GateDecision, Reason, StepInput};
 use crate::core::model::Model;
 use crate::msgs::{Decision, Header, Source, Time};
 use crate::replay::bag::Step;
@@ -74,6 +74,33 @@ impl Replayed {
     }
 }
 
+/// Why a command is not used, as the arbiter's reasons word it (`novice_<why>`, `expert_<why>`):
+/// the wrong length for the model's action, or a NaN / infinity. (The arbiter's bounds and its
+/// policy-version check are its own parameters, not in the bag; replay does not apply them.)
+pub fn check_command(data: &[f64], act_dim: Option<usize>) -> Result<(), &'static str> {
+    if act_dim.is_some_and(|d| d != data.len()) {
+        return Err("wrong_length");
+    }
+    if data.iter().any(|x| !x.is_finite()) {
+        return Err("nonfinite");
+    }
+    Ok(())
+}
+
+fn novice_reason(why: &'static str) -> &'static str {
+    match why {
+        "wrong_length" => "novice_wrong_length",
+        _ => "novice_nonfinite",
+    }
+}
+
+fn expert_reason(why: &'static str) -> &'static str {
+    match why {
+        "wrong_length" => "expert_wrong_length",
+        _ => "expert_nonfinite",
+    }
+}
+
 fn l2(a: &[f64], b: &[f64]) -> Option<f64> {
     if a.len() != b.len() {
         return None;
@@ -103,6 +130,7 @@ pub fn replay(
         NoviceSource::Bag => false,
         NoviceSource::Auto => !has_novice_topic,
     };
+    let act_dim = model.map(|m| m.act_dim());
     let mut out = Vec::with_capacity(steps.len());
     for (i, s) in steps.iter().enumerate() {
         let model_action: Option<Vec<f64>> = if use_model {
@@ -110,38 +138,49 @@ pub fn replay(
         } else {
             None
         };
-        let novice_action: Option<&[f64]> = if use_model {
+        let offered: Option<&[f64]> = if use_model {
             model_action.as_deref()
         } else {
             s.novice.as_deref()
         };
+        // Invalid commands count as absent, as in the arbiter.
+        let novice_bad = offered.and_then(|n| check_command(n, act_dim).err());
+        let novice_action = offered.filter(|_| novice_bad.is_none());
+        let expert_bad = s
+            .expert
+            .as_deref()
+            .and_then(|e| check_command(e, act_dim).err());
+        let expert = s.expert.as_deref().filter(|_| expert_bad.is_none());
         let input = StepInput {
             episode: s.episode,
             step: s.step,
             state: &s.state,
             novice: novice_action,
-            expert_available: s.expert.is_some(),
+            expert_available: expert.is_some(),
         };
         let decision = gate.decide(model, &input);
         let source = match decision.actor {
             Actor::Novice => Source::Novice,
-            Actor::Expert if s.expert.is_some() => Source::Expert,
+            Actor::Expert if expert.is_some() => Source::Expert,
             Actor::Expert => Source::Fallback,
         };
-        let error = match (novice_action, s.expert.as_deref()) {
+        let error = match (novice_action, expert) {
             (Some(n), Some(e)) => l2(n, e),
             _ => None,
         };
-        let reason = if source == Source::Fallback {
-            "expert_missing"
-        } else {
-            decision.reason.as_str()
+        let reason = match (source, expert_bad, novice_bad) {
+            (Source::Fallback, Some(why), _) => expert_reason(why),
+            (Source::Fallback, None, _) => "expert_missing",
+            (Source::Expert, _, Some(why)) if decision.reason == Reason::NoviceMissing => {
+                novice_reason(why)
+            }
+            _ => decision.reason.as_str(),
         };
         out.push(Replayed {
             decision,
             source,
             reason,
-            query: decision.query && s.expert.is_some(),
+            query: decision.query && expert.is_some(),
             error,
             novice_ok: novice_action.is_some(),
         });

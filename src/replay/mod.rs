@@ -6,12 +6,10 @@
 //! - [`plot`]: PNG line plots with no system dependencies.
 //! - [`engine`]: the gate over every step, the summary, comparison with recorded decisions.
 //! - [`load`]: the bags of a run and the training sets made from them.
-//! - [`out`]: the decisions MCAP.
 
 pub mod bag;
 pub mod calibrate;
 pub mod engine;
 pub mod load;
-pub mod out;
 pub mod plot;
 pub mod sweep;

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::io::Cursor;
 
 use bagger::msgs::{Command, Float64MultiArray, Header, JointState, Observation, RosMessage, Time};
-use bagger::replay::bag::{encode_cdr, ros2msg_schema};
+use bagger::record::{encode as encode_cdr, schema_text as ros2msg_schema};
 
 /// A bag being built in memory.
 pub struct BagBuilder {
