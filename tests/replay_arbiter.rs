@@ -85,7 +85,7 @@ fn record(dir: &Path, model: &Model, with_inputs: bool) -> Vec<Outcome> {
     let mut w = BagWriter::create(dir, Vec::new()).unwrap();
     let mut outs: Vec<Outcome> = Vec::new();
     let t0 = Instant::now();
-    let mut keep = |w: &mut BagWriter, o: Vec<Outcome>, outs: &mut Vec<Outcome>| {
+    let keep = |w: &mut BagWriter, o: Vec<Outcome>, outs: &mut Vec<Outcome>| {
         for o in o {
             if let Some(q) = &o.query {
                 w.write("/queries", &QOS, q, wall_ns(), q.header.stamp.as_nanos())
