@@ -121,3 +121,50 @@ fn calibrated_gate_bounds_the_miss_rate_at_every_tau() {
         "fixed k=2 worst miss {worst_fixed}"
     );
 }
+
+#[test]
+fn calibrate_a_trained_model_on_held_out_pairs() {
+    use bagger::core::dataset::Dataset;
+    use bagger::core::learner::{Learner, LearnerConfig};
+    use bagger::replay::calibrate::calibrate_on_dataset;
+    let pair = |i: usize| {
+        let s: Vec<f64> = (0..11)
+            .map(|j| ((i * 11 + j) as f64 * 0.61).sin())
+            .collect();
+        let a = vec![
+            (s[0] * s[1]).tanh() + 0.3 * s[2].powi(3),
+            (s[3] - s[4]).tanh(),
+        ];
+        (s, a)
+    };
+    let mut train = Dataset::new(11, 2);
+    let mut cal = Dataset::new(11, 2);
+    let mut test = Dataset::new(11, 2);
+    for i in 0..3000 {
+        let (s, a) = pair(i);
+        match i % 3 {
+            0 => train.push(&s, &a).unwrap(),
+            1 => cal.push(&s, &a).unwrap(),
+            _ => test.push(&s, &a).unwrap(),
+        }
+    }
+    let (model, _) = Learner::new(LearnerConfig::default())
+        .train(&train, 1, 2)
+        .unwrap();
+    let alpha = 0.1;
+    let c = calibrate_on_dataset(&model, &cal, alpha, 5).unwrap();
+    assert_eq!(c.n, 1000);
+    // On fresh pairs the exceedance rate is near alpha (1000 + 1000 samples: 4 se ~ 0.054).
+    use bagger::core::predictor::ErrorPredictor;
+    let pred = model.predictor.as_ref().unwrap();
+    let samples = (0..test.len()).map(|i| {
+        let a = model.novice.act(test.state(i));
+        let e = test.action(i);
+        let eps = ((a[0] - e[0]).powi(2) + (a[1] - e[1]).powi(2)).sqrt();
+        let est = pred.predict(test.state(i), bagger::core::rng::derive(6, i as u64));
+        (eps, est.mu, est.sigma)
+    });
+    let rate = exceedance_rate(samples, c.k);
+    let se = (alpha * (1.0 - alpha) * (1.0 / 1002.0 + 1.0 / 1000.0)).sqrt();
+    assert!((rate - alpha).abs() < 4.0 * se, "rate {rate}, k {}", c.k);
+}

@@ -22,7 +22,8 @@
 //!
 //! [`conformal_k`] is the function the arbiter can call for a `k_mode: calibrated`: feed it the
 //! `(epsilon, mu, sigma)` of samples the predictor was not trained on, and use the returned `k`
-//! in place of the fixed one. It needs at least `ceil(1/alpha) - 1` residuals, else
+//! in place of the fixed one ([`calibrate_on_dataset`] does this for a model and a held-out
+//! `Dataset`). It needs at least `ceil(1/alpha) - 1` residuals, else
 //! [`CalibrateError::TooFew`].
 
 /// Why calibration could not produce a `k`.
@@ -34,6 +35,8 @@ pub enum CalibrateError {
         "{n} usable calibration residuals; a target miss rate of {alpha} needs at least {needed}"
     )]
     TooFew { n: usize, alpha: f64, needed: usize },
+    #[error("the model has no error predictor to calibrate")]
+    NoPredictor,
 }
 
 /// The result of a calibration.
@@ -131,6 +134,37 @@ where
     } else {
         over as f64 / n as f64
     }
+}
+
+/// Calibrates `k` for `model` on held-out pairs `data` (states and expert actions the model was
+/// not trained on): `epsilon = ||novice(s) - a||`, `(mu, sigma)` from the model's predictor with
+/// key `rng::derive(seed, i)` for sample `i`. The arbiter's `k_mode: calibrated` can call this
+/// after a retrain with a held-out slice of D.
+pub fn calibrate_on_dataset(
+    model: &crate::core::model::Model,
+    data: &crate::core::dataset::Dataset,
+    alpha: f64,
+    seed: u64,
+) -> Result<Calibration, CalibrateError> {
+    use crate::core::predictor::ErrorPredictor;
+    let Some(pred) = model.predictor.as_ref() else {
+        return Err(CalibrateError::NoPredictor);
+    };
+    let samples = (0..data.len()).map(|i| {
+        let s = data.state(i);
+        let eps = match model.novice.try_act(s) {
+            Ok(a) => a
+                .iter()
+                .zip(data.action(i))
+                .map(|(x, y)| (x - y) * (x - y))
+                .sum::<f64>()
+                .sqrt(),
+            Err(_) => f64::NAN,
+        };
+        let est = pred.predict(s, crate::core::rng::derive(seed, i as u64));
+        (eps, est.mu, est.sigma)
+    });
+    conformal_k(samples, alpha)
 }
 
 #[cfg(test)]
