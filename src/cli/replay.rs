@@ -94,13 +94,13 @@ pub struct Args {
     /// Run seed: per-step randomness is step_key(seed, episode, step).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Novice action: auto (the bag's novice commands, or the model's policy if the bag has
-    /// none), bag, model.
+    /// Novice action: auto (the bag's novice commands with --model; the model's policy for a
+    /// model trained on the fly, or when the bags have no novice topic), bag, model.
     #[arg(long, default_value = "auto")]
     pub novice_source: NoviceSource,
     #[command(flatten)]
     pub topics: TopicArgs,
-    /// Output directory: decisions.mcap, summary.json, sweep.csv, sweep.png.
+    /// Output directory: decisions/ (a rosbag2 bag), summary.json, sweep.csv, sweep.png.
     #[arg(long, default_value = "replay_out")]
     pub out: PathBuf,
     /// Topic of the decisions written.
@@ -143,13 +143,30 @@ pub fn progress_bar(len: u64, quiet: bool, what: &str) -> indicatif::ProgressBar
     }
     let pb = indicatif::ProgressBar::new(len);
     let style = indicatif::ProgressStyle::with_template(
-        "{msg} [{bar:40}] {human_pos}/{human_len} {per_sec} ETA {eta}",
+        "{msg} [{bar:40}] {human_pos}/{human_len} {rate} ETA {eta}",
     )
     .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+    .with_key(
+        "rate",
+        |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+            let _ = write!(w, "{:.0}/s", s.per_sec());
+        },
+    )
     .progress_chars("=> ");
     pb.set_style(style);
     pb.set_message(what.to_owned());
     pb
+}
+
+/// A spinner on stderr (hidden with `quiet` or when stderr is not a terminal).
+pub fn spinner(quiet: bool, msg: String) -> indicatif::ProgressBar {
+    if quiet {
+        return indicatif::ProgressBar::hidden();
+    }
+    let sp = indicatif::ProgressBar::new_spinner();
+    sp.set_message(msg);
+    sp.enable_steady_tick(std::time::Duration::from_millis(120));
+    sp
 }
 
 /// Errors of this command print as one line on stderr, `error: FILE: what is wrong`, and exit
@@ -178,17 +195,12 @@ fn one_line(e: &anyhow::Error) -> String {
 
 fn run_inner(args: Args) -> anyhow::Result<()> {
     let opts = args.topics.bag_options();
-    let spinner = if args.quiet {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::new_spinner()
-    };
+    let sp = spinner(args.quiet, "reading".into());
     let loaded = load_bags(&args.bags, &opts, &mut |p| {
-        spinner.set_message(format!("reading {p}"));
-        spinner.tick();
+        sp.set_message(format!("reading {p}"))
     })
     .map_err(|e| anyhow!("{e}"))?;
-    spinner.finish_and_clear();
+    sp.finish_and_clear();
     for w in &loaded.warnings {
         eprintln!("warning: {w}");
     }
@@ -218,9 +230,14 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
             }
             let learner = Learner::new(learner_config(&args.learner_config)?);
             let t = Instant::now();
-            let (m, rep) = learner
-                .train(&data, 1, args.seed)
-                .map_err(|e| anyhow!("training on the bags' expert labels: {e}"))?;
+            let sp = spinner(
+                args.quiet,
+                format!("training on {} labelled steps", data.len()),
+            );
+            let trained = learner.train(&data, 1, args.seed);
+            sp.finish_and_clear();
+            let (m, rep) =
+                trained.map_err(|e| anyhow!("training on the bags' expert labels: {e}"))?;
             eprintln!(
                 "trained a model on {} labelled steps in {:.2} s (novice val loss {:.4}, mean error {:.4})",
                 rep.samples,
@@ -243,11 +260,16 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
 
     let pb = progress_bar(loaded.steps.len() as u64, args.quiet, "replay");
     let t = Instant::now();
+    // A model trained here did not drive the bags' novice: judge its own policy.
+    let novice_source = match args.novice_source {
+        NoviceSource::Auto if trained_here => NoviceSource::Model,
+        other => other,
+    };
     let replayed = replay(
         gate.as_ref(),
         Some(&model),
         &loaded.steps,
-        args.novice_source,
+        novice_source,
         loaded.has_novice_topic,
         &mut |n| pb.set_position(n),
     );

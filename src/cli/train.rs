@@ -14,7 +14,7 @@ use anyhow::anyhow;
 use bagger::core::learner::Learner;
 use bagger::replay::load::{load_bags, training_set};
 
-use super::replay::{learner_config, TopicArgs};
+use super::replay::{learner_config, spinner, TopicArgs};
 
 /// Options of `bagger train`.
 #[derive(Debug, clap::Args)]
@@ -57,9 +57,10 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
     }
     let queries: usize = loaded.queries.iter().map(|q| q.len()).sum();
     let learner = Learner::new(learner_config(&args.learner_config)?);
-    let (model, rep) = learner
-        .train(&data, args.model_version, args.seed)
-        .map_err(|e| anyhow!("training: {e}"))?;
+    let sp = spinner(false, format!("training on {} samples", data.len()));
+    let trained = learner.train(&data, args.model_version, args.seed);
+    sp.finish_and_clear();
+    let (model, rep) = trained.map_err(|e| anyhow!("training: {e}"))?;
     model
         .save(&args.out)
         .map_err(|e| anyhow!("{}: {e}", args.out.display()))?;
