@@ -162,6 +162,10 @@ def main() -> None:
                       f"eval {mean_ret:8.1f} (length {mean_len:.0f})", flush=True)
                 if mean_ret > best[0]:
                     best = (mean_ret, M.copy(), mu.copy(), sd.copy())
+                    # A checkpoint: training can be stopped at any time and keeps the best so far.
+                    save(args.out, M, mu, sd, {"method": "ARS V2-t checkpoint", "iteration": str(it),
+                                               "env_steps": str(steps_total),
+                                               "eval_return_5_seeds": f"{mean_ret:.1f}"})
                 if mean_ret >= args.target:
                     break
     _, M, mu, sd = best
