@@ -28,3 +28,19 @@ def test_reacher_expert_over_100_seeds() -> None:
     assert rets.mean() >= -3.45, rets.mean()
     assert rets.min() > -8.0
     assert dists.max() < 0.02
+
+
+def test_hopper_expert_hops_1000_steps_above_3000() -> None:
+    # weights/hopper_ars.safetensors (train_hopper_ars.py). Random torques: about 18 in 23 steps.
+    results = [rollout_expert("hopper", s) for s in (0, 1, 2)]
+    assert all(n == 1000 for _, n, _ in results), results
+    assert min(r for r, _, _ in results) >= 3000.0, results
+
+
+def test_hopper_weights_record_how_they_were_made() -> None:
+    from sim_bridge.experts.hopper_linear import HopperLinear
+
+    e = HopperLinear.load()
+    assert e.M.shape == (3, 11) and np.all(e.sd > 0)
+    assert e.metadata["method"].startswith("ARS")
+    assert float(e.metadata["eval_return_mean"]) >= 3000.0

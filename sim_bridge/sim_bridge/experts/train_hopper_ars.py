@@ -96,6 +96,25 @@ def save(path: Path, M: np.ndarray, mu: np.ndarray, sd: np.ndarray, meta: dict[s
               str(path), metadata=meta)
 
 
+def finalize(path: Path) -> None:
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="numpy") as f:
+        M, mu, sd = (f.get_tensor(k) for k in ("M", "mu", "sd"))
+        meta = dict(f.metadata() or {})
+    t0 = time.time()
+    rets = evaluate_on_task(M, mu, sd, range(20))
+    meta.update({
+        "method": "ARS V2-t (linear policy, state normalisation); best checkpoint of the run",
+        "eval_seeds": "0-19 on sim_bridge.tasks.Hopper",
+        "eval_return_mean": f"{np.mean(rets):.1f}",
+        "eval_return_std": f"{np.std(rets):.1f}",
+        "eval_return_min": f"{np.min(rets):.1f}",
+    })
+    save(path, M, mu, sd, meta)
+    print(json.dumps(meta, indent=1), f"\n(evaluated in {time.time() - t0:.0f} s)")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True)
@@ -110,7 +129,13 @@ def main() -> None:
     p.add_argument("--target", type=float, default=3500.0,
                    help="stop when the mean evaluation return over 5 seeds reaches this")
     p.add_argument("--eval-every", type=int, default=10)
+    p.add_argument("--finalize", action="store_true",
+                   help="no training: score the checkpoint in --out on seeds 0-19 and record the "
+                   "score in its metadata (for a run that was stopped by hand)")
     args = p.parse_args()
+    if args.finalize:
+        finalize(args.out)
+        return
 
     rng = np.random.default_rng(args.seed)
     M = np.zeros((ACT, OBS))
