@@ -125,7 +125,7 @@ ROS=(--ros-args --params-file "$PARAMS" -p "mode:=$MODE" -p "seed:=$SEED"
      -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM")
 echo "[demo] $TASK, $EPISODES episodes, $MODE; run directory $OUT"
 spawn arbiter "$BAGGER" arbiter --record-dir "$OUT/record" "${ROS[@]}" "${EXTRA[@]}"
-spawn novice "$BAGGER" novice "${ROS[@]}"
+spawn novice "$BAGGER" novice --ros-args --params-file "$PARAMS"
 spawn expert "$PY" -m sim_bridge expert --task "$TASK"
 
 SIM=("$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode "$MODE" --seed "$SEED"

@@ -13,7 +13,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -44,6 +44,10 @@ def iter_messages(path: Path, schema_name: str) -> Iterator[tuple[str, object]]:
             for schema, channel, _msg, decoded in reader.iter_decoded_messages(log_time_order=False):
                 if schema is not None and schema.name == schema_name:
                     yield channel.topic, decoded
+        except EndOfFile:
+            # No footer: the writer was stopped before it closed the file. Every complete
+            # record before the end has been read.
+            log.debug("%s ends without a footer (not closed by its writer)", path)
         except (McapError, EOFError, ValueError, struct.error) as err:
             log.warning("%s: stopped at a damaged or cut-off record (%s)", path, err)
 

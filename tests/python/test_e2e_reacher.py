@@ -122,15 +122,15 @@ def loop(isolated_dds, tmp_path: Path):
     why = arbiter_available()
     if why:
         pytest.skip(why)
-    ros = ["--ros-args", "-r", f"__ns:={NS}", "-p", "mode:=lockstep", "-p", "seed:=0",
-           "-p", "obs_dim:=10", "-p", "act_dim:=2"]
+    common = ["--ros-args", "-r", f"__ns:={NS}"]
     if PARAMS.is_file():
-        ros += ["--params-file", str(PARAMS)]
+        common += ["--params-file", str(PARAMS)]
+    ros = [*common, "-p", "mode:=lockstep", "-p", "seed:=0", "-p", "obs_dim:=10", "-p", "act_dim:=2"]
     record = tmp_path / "record"
     record.mkdir()
     procs = [
         spawn([BAGGER, "arbiter", "--record-dir", record, *ros], tmp_path / "arbiter.log"),
-        spawn([BAGGER, "novice", *ros], tmp_path / "novice.log"),
+        spawn([BAGGER, "novice", *common], tmp_path / "novice.log"),
         spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "reacher",
                "--ros-args", "-r", f"__ns:={NS}"], tmp_path / "expert.log"),
     ]
@@ -149,7 +149,7 @@ def test_five_reacher_episodes_through_the_real_nodes(loop) -> None:
     csv = tmp / "metrics.csv"
     sim = spawn([sys.executable, "-m", "sim_bridge", "sim", "--task", "reacher",
                  "--episodes", str(EPISODES), "--seed", str(SEED), "--first-episode", "0",
-                 "--subscribers", "4", "--csv", csv, "--ros-args", "-r", f"__ns:={NS}"],
+                 "--subscribers", "3", "--csv", csv, "--ros-args", "-r", f"__ns:={NS}"],
                 tmp / "sim.log")
     try:
         rc = sim.wait(timeout=300)
