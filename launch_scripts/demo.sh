@@ -112,7 +112,7 @@ cleanup() {
     done
 }
 trap cleanup EXIT
-trap 'echo "[demo] interrupted" >&2; exit 130' INT TERM
+trap 'echo "[demo] interrupted" >&2; exit 130' INT TERM  # until the sim runs (see below)
 
 spawn() { # NAME CMD... : start CMD in the background, its output in $OUT/NAME.log
     local name="$1"; shift
@@ -131,14 +131,27 @@ spawn expert "$PY" -m sim_bridge expert --task "$TASK"
 SIM=("$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode "$MODE" --seed "$SEED"
      --csv "$OUT/metrics.csv")
 [[ -n "$VIDEO" ]] && SIM+=(--video-dir "$OUT/video" --video-episodes "$VIDEO")
-set +e
-"${SIM[@]}" 2>&1 | tee "$OUT/sim.log" | grep --line-buffered -E 'episode [0-9]+:|ERROR|summary|rendered' \
-    | sed -u -E 's/^[0-9:]+ sim_bridge INFO //'
-SIM_RC=${PIPESTATUS[0]}
-set -e
+# The sim runs in the background so that a Ctrl-C / TERM reaches this script at once: the trap
+# stops the sim (which writes its last CSV row and summary), then the summary below still runs.
+INTERRUPTED=0
+"${SIM[@]}" > >(trap '' INT; tee "$OUT/sim.log" | grep --line-buffered -E 'episode [0-9]+:|ERROR|summary|rendered|stopped' \
+    | sed -u -E 's/^[0-9:]+ sim_bridge INFO //') 2>&1 &
+SIM_PID=$!
+trap 'INTERRUPTED=1; kill -TERM "$SIM_PID" 2>/dev/null || true' INT TERM
+SIM_RC=0
+while true; do
+    wait "$SIM_PID" && SIM_RC=0 || SIM_RC=$?
+    kill -0 "$SIM_PID" 2>/dev/null || break
+done
+sleep 0.2  # let the progress filter print its last lines
+if [[ $INTERRUPTED -eq 1 ]]; then
+    echo "[demo] interrupted: stopping the nodes" >&2
+    SIM_RC=130
+fi
 
 for i in "${!PIDS[@]}"; do
-    if ! kill -0 "${PIDS[$i]}" 2>/dev/null; then
+    # (A Ctrl-C in a terminal reaches every node at once: then they did not exit early.)
+    if [[ $INTERRUPTED -eq 0 ]] && ! kill -0 "${PIDS[$i]}" 2>/dev/null; then
         echo "[demo] ${NAMES[$i]} exited early; the end of $OUT/${NAMES[$i]}.log:" >&2
         tail -n 15 "$OUT/${NAMES[$i]}.log" >&2
     fi
