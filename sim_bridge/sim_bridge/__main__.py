@@ -49,6 +49,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--subscribers", type=int, default=3,
                    help="observation subscribers to wait for before the first step (default 3: "
                    "arbiter, novice, expert)")
+    s.add_argument("--wait-topics", default="expert/command,novice/command",
+                   help="comma-separated topics that must have a publisher and a subscriber before "
+                   "the first step (default expert/command,novice/command; '' for none)")
+    s.add_argument("--settle", type=float, default=1.0,
+                   help="real time: seconds to wait after the peers are seen, before the first step "
+                   "(default 1; DDS matches the expert -> arbiter link out of the sim's sight)")
     s.add_argument("--startup-timeout", type=float, default=60.0, help="seconds (default 60)")
     s.add_argument("--step-timeout", type=float, default=10.0,
                    help="lockstep: seconds to wait for one command (default 10)")
@@ -103,7 +109,9 @@ def _sim(args: argparse.Namespace, ros_args: list[str]) -> int:
 
     cfg = BridgeConfig(
         episodes=args.episodes, mode=args.mode, seed=args.seed, first_episode=args.first_episode,
-        rate_hz=args.rate, subscribers=args.subscribers, startup_timeout_s=args.startup_timeout,
+        rate_hz=args.rate, subscribers=args.subscribers,
+        settle_s=args.settle,
+        wait_topics=tuple(t for t in args.wait_topics.split(",") if t.strip()), startup_timeout_s=args.startup_timeout,
         step_timeout_s=args.step_timeout, episode_timeout_s=args.episode_timeout, csv_path=args.csv,
         video_dir=args.video_dir, video_episodes=args.video_episodes,
     )

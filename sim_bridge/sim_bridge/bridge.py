@@ -45,6 +45,12 @@ class BridgeConfig:
     first_episode: int | None = None  # None: the one after the arbiter's last_episode_processed
     rate_hz: float | None = None  # real time: control rate (default 1 / task.dt)
     subscribers: int = 3  # observation subscribers to wait for (arbiter, novice, expert)
+    # Topics (relative) that must show a publisher and a subscriber in the ROS graph before the
+    # first step: the links novice -> arbiter and expert -> arbiter.
+    wait_topics: tuple[str, ...] = ("expert/command", "novice/command")
+    # Real time: seconds to wait once the peers are seen, before the first step. The links between
+    # the other nodes (expert -> arbiter) are matched by DDS out of the sim's sight.
+    settle_s: float = 1.0
     startup_timeout_s: float = 60.0
     step_timeout_s: float = 10.0  # lockstep: longest wait for one command
     episode_timeout_s: float = 300.0  # lockstep: longest wait for the arbiter after an END
@@ -143,8 +149,20 @@ class SimBridge:
             if left() == 0:
                 raise BridgeError(f"no publisher on '{self.sub_cmd.topic_name}' (the arbiter)")
             time.sleep(0.02)
+        for rel in self.cfg.wait_topics:
+            name = self.node.resolve_topic_name(rel)
+            while self.node.count_publishers(name) < 1 or self.node.count_subscribers(name) < 1:
+                if left() == 0:
+                    raise BridgeError(
+                        f"'{name}' has {self.node.count_publishers(name)} publishers and "
+                        f"{self.node.count_subscribers(name)} subscribers after "
+                        f"{self.cfg.startup_timeout_s:.0f} s (need one each)"
+                    )
+                time.sleep(0.02)
         if self.cfg.mode == "lockstep" or self.cfg.first_episode is None:
             self._wait(lambda: self._status is not None, left(), "arbiter/status (latched)")
+        if self.cfg.mode == "realtime" and self.cfg.settle_s > 0:
+            time.sleep(self.cfg.settle_s)
         log.info("peers up after %.2f s", time.monotonic() - t0)
 
     # ------------------------------------------------------------------ messages out

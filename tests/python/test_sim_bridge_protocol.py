@@ -128,6 +128,7 @@ def run_loop(tmp_path: Path, ns: str, sim_args: list[str], peer: ScriptedArbiter
         # Real time waits for nothing: the expert -> arbiter link must be up before the first step.
         peer.wait_for_expert(30)
         sim = start([py, "-m", "sim_bridge", "sim", "--task", "reacher", "--subscribers", "2",
+                     "--wait-topics", "expert/command",
                      "--csv", str(csv), "--startup-timeout", "30", *sim_args, *ros],
                     tmp_path / "sim.log")
         rc = sim.wait(timeout=120)
