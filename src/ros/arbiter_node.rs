@@ -196,6 +196,12 @@ pub fn param_specs() -> Vec<ParamSpec> {
             "queries needed before the first retrain",
             false,
         ),
+        s(
+            "oof_folds",
+            P::Integer(0),
+            "train psi on K-fold out-of-fold novice errors (0: in-sample errors, as the paper)",
+            false,
+        ),
     ]
 }
 
@@ -348,6 +354,7 @@ fn learner_config(
     c.action_low = Some(bounds.low.clone());
     c.action_high = Some(bounds.high.clone());
     c.min_samples = p.usize("min_samples")?;
+    c.oof_folds = p.usize("oof_folds")?;
     Ok(c)
 }
 
