@@ -3,8 +3,8 @@
 //! MC-dropout estimates are reproducible from their key.
 
 use bagger::core::predictor::{
-    Ensemble, EnsembleConfig, ErrorPredictor, ExactGp, GpConfig, McDropout, McDropoutConfig,
-    SparseGp,
+    Calibration, Ensemble, EnsembleConfig, ErrorPredictor, ExactGp, GpConfig, McDropout,
+    McDropoutConfig, SparseGp,
 };
 use bagger::core::rng;
 use nalgebra::DMatrix;
@@ -60,8 +60,12 @@ fn coverage(p: &dyn ErrorPredictor, d: usize, noise: f64) -> (f64, f64) {
 }
 
 fn quick_mc() -> McDropoutConfig {
-    let mut c = McDropoutConfig::default();
-    c.hidden = vec![32, 32];
+    // homoscedastic noise in these data: the constant-noise calibration fits them
+    let mut c = McDropoutConfig {
+        hidden: vec![32, 32],
+        calibration: Calibration::Noise,
+        ..McDropoutConfig::default()
+    };
     c.train.epochs = 150;
     c.train.patience = 20;
     c
@@ -223,8 +227,11 @@ fn sparse_gp_on_more_data_than_inducing_points_covers() {
 #[test]
 fn ensemble_sigma_grows_away_from_data() {
     let (x, y) = data(2, 400, 0.05, 41);
-    let mut c = EnsembleConfig::default();
-    c.members = 4;
+    let mut c = EnsembleConfig {
+        members: 4,
+        calibration: Calibration::Noise,
+        ..EnsembleConfig::default()
+    };
     c.train.epochs = 80;
     let p = Ensemble::fit(&c, &x, &y, 2).unwrap();
     let (near, far) = near_far(&p, 2, 6.0);

@@ -93,6 +93,9 @@ pub struct TrainConfig {
     pub val_fraction: f64,
     /// Stop after this many epochs without a better validation loss (0: never stop early).
     pub patience: usize,
+    /// At least this many optimiser steps: on a small data set (few minibatches per epoch)
+    /// the epoch budget (and the patience) is stretched to reach it.
+    pub min_steps: usize,
 }
 
 impl Default for TrainConfig {
@@ -104,6 +107,7 @@ impl Default for TrainConfig {
             l2: 1e-4,
             val_fraction: 0.1,
             patience: 10,
+            min_steps: 1000,
         }
     }
 }
@@ -714,7 +718,10 @@ impl Mlp {
         let mut train_loss = f64::NAN;
         let mut xb_full = DMatrix::zeros(self.spec.input, bs);
         let mut yb_full = DMatrix::zeros(self.spec.output, bs);
-        for epoch in 0..cfg.epochs {
+        let batches = train_idx.len().div_ceil(bs);
+        let stretch = cfg.min_steps.div_ceil(batches.max(1) * cfg.epochs).max(1);
+        let (max_epochs, patience) = (cfg.epochs * stretch, cfg.patience * stretch);
+        for epoch in 0..max_epochs {
             epochs_run = epoch + 1;
             rng::shuffle(&mut r, &mut train_idx);
             let mut sum_loss = 0.0;
@@ -809,7 +816,7 @@ impl Mlp {
             }
             if vl < best.0 {
                 best = (vl, epoch, self.weights.clone(), self.biases.clone());
-            } else if cfg.patience > 0 && epoch - best.1 >= cfg.patience {
+            } else if patience > 0 && epoch - best.1 >= patience {
                 break;
             }
         }

@@ -7,6 +7,7 @@ use std::cell::RefCell;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
+use super::mc_dropout::{calibrate, Calibration};
 use super::{check_xy, meta_from, ErrorEstimate, ErrorPredictor, PredictorError};
 use crate::core::nn::{Loss, Mlp, MlpMeta, MlpSpec, TrainConfig};
 use crate::core::rng;
@@ -19,7 +20,7 @@ pub struct EnsembleConfig {
     pub members: usize,
     pub hidden: Vec<usize>,
     pub train: TrainConfig,
-    pub calibrate_noise: bool,
+    pub calibration: Calibration,
 }
 
 impl Default for EnsembleConfig {
@@ -31,7 +32,7 @@ impl Default for EnsembleConfig {
                 l2: 0.01,
                 ..TrainConfig::default()
             },
-            calibrate_noise: true,
+            calibration: Calibration::Scale,
         }
     }
 }
@@ -39,7 +40,6 @@ impl Default for EnsembleConfig {
 #[derive(Serialize, Deserialize)]
 struct EnsMeta {
     nets: Vec<MlpMeta>,
-    noise_var: f64,
 }
 
 /// K bootstrap networks.
@@ -47,6 +47,7 @@ struct EnsMeta {
 pub struct Ensemble {
     nets: Vec<Mlp>,
     noise_var: f64,
+    scale: f64,
 }
 
 thread_local! {
@@ -54,7 +55,10 @@ thread_local! {
 }
 
 impl Ensemble {
-    pub fn new(nets: Vec<Mlp>, noise_var: f64) -> Result<Self, PredictorError> {
+    pub fn new(nets: Vec<Mlp>, noise_var: f64, scale: f64) -> Result<Self, PredictorError> {
+        if !(scale >= 1.0 && scale.is_finite()) {
+            return Err(PredictorError::Config(format!("scale {scale}")));
+        }
         if nets.len() < 2 {
             return Err(PredictorError::Config(
                 "an ensemble needs at least 2 members".into(),
@@ -72,7 +76,11 @@ impl Ensemble {
         if !(noise_var >= 0.0 && noise_var.is_finite()) {
             return Err(PredictorError::Config(format!("noise_var {noise_var}")));
         }
-        Ok(Ensemble { nets, noise_var })
+        Ok(Ensemble {
+            nets,
+            noise_var,
+            scale,
+        })
     }
 
     pub fn fit(
@@ -100,8 +108,8 @@ impl Ensemble {
             net.fit(&xb, &yb, &cfg.train, s)?;
             nets.push(net);
         }
-        let mut e = Ensemble::new(nets, 0.0)?;
-        if cfg.calibrate_noise {
+        let mut e = Ensemble::new(nets, 0.0, 1.0)?;
+        if cfg.calibration != Calibration::None {
             // out-of-bag points of the first member approximate held-out data
             let oob: Vec<usize> = (0..n).filter(|&i| inbag[i] == 0).collect();
             let idx: Vec<usize> = if oob.len() >= 5 {
@@ -109,13 +117,15 @@ impl Ensemble {
             } else {
                 (0..n).collect()
             };
-            let (mut se, mut mv) = (0.0, 0.0);
-            for &i in &idx {
-                let est = e.predict(x.column(i).as_slice(), 0);
-                se += (y[i] - est.mu).powi(2);
-                mv += est.sigma * est.sigma;
-            }
-            e.noise_var = ((se - mv) / idx.len() as f64).max(0.0);
+            let est: Vec<(f64, f64)> = idx
+                .iter()
+                .map(|&i| {
+                    let e = e.predict(x.column(i).as_slice(), 0);
+                    (e.mu, e.sigma)
+                })
+                .collect();
+            let yv: Vec<f64> = idx.iter().map(|&i| y[i]).collect();
+            (e.noise_var, e.scale) = calibrate(cfg.calibration, &yv, &est);
         }
         Ok(e)
     }
@@ -134,11 +144,11 @@ impl Ensemble {
             .enumerate()
             .map(|(k, n)| n.write(w, &format!("{prefix}.m{k}")))
             .collect();
-        serde_json::to_value(EnsMeta {
-            nets,
-            noise_var: self.noise_var,
-        })
-        .unwrap_or(serde_json::Value::Null)
+        w.put_vec(
+            &format!("{prefix}.calibration"),
+            &[self.noise_var, self.scale],
+        );
+        serde_json::to_value(EnsMeta { nets }).unwrap_or(serde_json::Value::Null)
     }
 
     pub(crate) fn read(
@@ -153,7 +163,8 @@ impl Ensemble {
             .enumerate()
             .map(|(k, m)| Mlp::read(r, &format!("{prefix}.m{k}"), m))
             .collect::<Result<Vec<_>, _>>()?;
-        Ensemble::new(nets, meta.noise_var)
+        let c = r.vec(&format!("{prefix}.calibration"), 2)?;
+        Ensemble::new(nets, c[0], c[1])
     }
 }
 

@@ -560,6 +560,12 @@ impl ExactGp {
         w.put_vec(&format!("{prefix}.y_train"), self.yn.as_slice());
         w.put_vec(&format!("{prefix}.x_mean"), &self.x_norm.mean);
         w.put_vec(&format!("{prefix}.x_scale"), &self.x_norm.scale);
+        put_scalars(
+            w,
+            prefix,
+            &self.hyper,
+            [self.alpha_diag, self.y_mean, self.y_std, self.lml],
+        );
         let meta = ExactMeta {
             hyper: self.hyper.clone(),
             alpha: self.alpha_diag,
@@ -575,8 +581,10 @@ impl ExactGp {
         prefix: &str,
         meta: serde_json::Value,
     ) -> Result<Self, PredictorError> {
-        let m: ExactMeta = meta_from(meta)?;
+        let mut m: ExactMeta = meta_from(meta)?;
         let d = m.hyper.length_scales.len();
+        let [a, ym, ys, l] = get_scalars(r, prefix, &mut m.hyper)?;
+        (m.alpha, m.y_mean, m.y_std, m.lml) = (a, ym, ys, l);
         let xt = r
             .matrix_any_rows(&format!("{prefix}.x_train"), d)?
             .transpose();
@@ -789,6 +797,12 @@ impl SparseGp {
         w.put_vec(&format!("{prefix}.c"), self.c.as_slice());
         w.put_vec(&format!("{prefix}.x_mean"), &self.x_norm.mean);
         w.put_vec(&format!("{prefix}.x_scale"), &self.x_norm.scale);
+        put_scalars(
+            w,
+            prefix,
+            &self.hyper,
+            [self.alpha_diag, self.y_mean, self.y_std, self.jitter],
+        );
         let meta = SparseMeta {
             hyper: self.hyper.clone(),
             alpha: self.alpha_diag,
@@ -804,8 +818,10 @@ impl SparseGp {
         prefix: &str,
         meta: serde_json::Value,
     ) -> Result<Self, PredictorError> {
-        let m: SparseMeta = meta_from(meta)?;
+        let mut m: SparseMeta = meta_from(meta)?;
         let d = m.hyper.length_scales.len();
+        let [a, ym, ys, j] = get_scalars(r, prefix, &mut m.hyper)?;
+        (m.alpha, m.y_mean, m.y_std, m.jitter) = (a, ym, ys, j);
         m.hyper.check(d)?;
         let z = r.matrix_any_rows(&format!("{prefix}.z"), d)?.transpose();
         let nm = z.ncols();
@@ -844,6 +860,28 @@ impl SparseGp {
             c,
         })
     }
+}
+
+/// The fitted numbers, bit-exact (the JSON metadata repeats them for people to read, but JSON
+/// floats need not round-trip): `[length scales.., amplitude, noise, a, b, c, d]`.
+fn put_scalars(w: &mut TensorWriter, prefix: &str, h: &RbfHyper, rest: [f64; 4]) {
+    let mut v = h.length_scales.clone();
+    v.extend([h.amplitude, h.noise]);
+    v.extend(rest);
+    w.put_vec(&format!("{prefix}.scalars"), &v);
+}
+
+fn get_scalars(
+    r: &TensorReader<'_>,
+    prefix: &str,
+    h: &mut RbfHyper,
+) -> Result<[f64; 4], PredictorError> {
+    let d = h.length_scales.len();
+    let v = r.vec(&format!("{prefix}.scalars"), d + 6)?;
+    h.length_scales.copy_from_slice(&v[..d]);
+    h.amplitude = v[d];
+    h.noise = v[d + 1];
+    Ok([v[d + 2], v[d + 3], v[d + 4], v[d + 5]])
 }
 
 /// `k` distinct indices out of `n`, sorted, seeded.

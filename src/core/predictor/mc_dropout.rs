@@ -3,9 +3,12 @@
 //! shared by all M passes (dropout acts after each hidden activation), so it is computed once.
 //! Masks come from a generator seeded by the decision key: the same key, the same estimate.
 //!
-//! sigma^2 = sample variance of the M outputs + a constant noise variance calibrated on the
-//! validation split (the residual variance not explained by the MC spread, clipped at 0), the
-//! model-precision term of Gal & Ghahramani. `calibrate_noise = false` leaves it at 0.
+//! sigma = scale * sqrt(sample variance of the M outputs + noise_var), calibrated on the
+//! validation split by [`Calibration`]: `none` (scale 1, noise 0: the raw MC spread, as in the
+//! paper), `noise` (a constant noise variance, the residual variance not explained by the MC
+//! spread: Gal & Ghahramani's model-precision term; homoscedastic) or `scale` (default: the
+//! smallest scale >= 1 such that `mu + 2 sigma` covers 97.7 % of the validation targets, the
+//! normal rate; keeps the MC spread's shape).
 
 use std::cell::RefCell;
 
@@ -26,7 +29,47 @@ pub struct McDropoutConfig {
     /// M, the number of stochastic passes per prediction.
     pub samples: usize,
     pub train: TrainConfig,
-    pub calibrate_noise: bool,
+    pub calibration: Calibration,
+}
+
+/// How sigma is calibrated on held-out data (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Calibration {
+    None,
+    Noise,
+    Scale,
+}
+
+/// The calibration of `sigma` given held-out targets and raw estimates: (noise_var, scale).
+pub(crate) fn calibrate(how: Calibration, y: &[f64], est: &[(f64, f64)]) -> (f64, f64) {
+    match how {
+        Calibration::None => (0.0, 1.0),
+        Calibration::Noise => {
+            let n = y.len().max(1) as f64;
+            let se: f64 = y.iter().zip(est).map(|(y, e)| (y - e.0).powi(2)).sum();
+            let mv: f64 = est.iter().map(|e| e.1 * e.1).sum();
+            (((se - mv) / n).max(0.0), 1.0)
+        }
+        Calibration::Scale => {
+            let mut z: Vec<f64> = y
+                .iter()
+                .zip(est)
+                .map(|(y, e)| {
+                    if e.1 > 0.0 {
+                        (y - e.0) / (2.0 * e.1)
+                    } else if *y > e.0 {
+                        f64::INFINITY
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            z.sort_by(|a, b| a.total_cmp(b));
+            let q = z[((0.977 * z.len() as f64).ceil() as usize).clamp(1, z.len()) - 1];
+            (0.0, if q.is_finite() { q.max(1.0) } else { 1.0 })
+        }
+    }
 }
 
 impl Default for McDropoutConfig {
@@ -39,7 +82,7 @@ impl Default for McDropoutConfig {
                 l2: 0.01,
                 ..TrainConfig::default()
             },
-            calibrate_noise: true,
+            calibration: Calibration::Scale,
         }
     }
 }
@@ -48,7 +91,6 @@ impl Default for McDropoutConfig {
 struct McMeta {
     net: MlpMeta,
     samples: usize,
-    noise_var: f64,
 }
 
 /// An MC-dropout error predictor.
@@ -57,6 +99,7 @@ pub struct McDropout {
     net: Mlp,
     samples: usize,
     noise_var: f64,
+    scale: f64,
     keep_thr: u64,
 }
 
@@ -71,7 +114,15 @@ thread_local! {
 }
 
 impl McDropout {
-    pub fn new(net: Mlp, samples: usize, noise_var: f64) -> Result<Self, PredictorError> {
+    pub fn new(
+        net: Mlp,
+        samples: usize,
+        noise_var: f64,
+        scale: f64,
+    ) -> Result<Self, PredictorError> {
+        if !(scale >= 1.0 && scale.is_finite()) {
+            return Err(PredictorError::Config(format!("scale {scale}")));
+        }
         if net.output_dim() != 1 || net.loss() != Loss::Mse {
             return Err(PredictorError::Config(
                 "MC dropout needs a one-output regression net".into(),
@@ -91,6 +142,7 @@ impl McDropout {
             net,
             samples,
             noise_var,
+            scale,
         })
     }
 
@@ -106,23 +158,23 @@ impl McDropout {
         let mut net = Mlp::new(spec, Loss::Mse, seed)?;
         let ym = DMatrix::from_row_slice(1, y.len(), y);
         let rep = net.fit(x, &ym, &cfg.train, seed)?;
-        let mut p = McDropout::new(net, cfg.samples, 0.0)?;
-        if cfg.calibrate_noise {
+        let mut p = McDropout::new(net, cfg.samples, 0.0, 1.0)?;
+        if cfg.calibration != Calibration::None {
             let idx: Vec<usize> = if rep.val_indices.len() >= 5 {
                 rep.val_indices.clone()
             } else {
                 (0..y.len()).collect()
             };
             let key = rng::derive(seed, 0xCA1);
-            let (mut se, mut mv) = (0.0, 0.0);
             let mut s = vec![0.0; x.nrows()];
+            let mut est = Vec::with_capacity(idx.len());
             for &i in &idx {
                 s.copy_from_slice(x.column(i).as_slice());
                 let e = p.predict(&s, rng::derive(key, i as u64));
-                se += (y[i] - e.mu).powi(2);
-                mv += e.sigma * e.sigma;
+                est.push((e.mu, e.sigma));
             }
-            p.noise_var = ((se - mv) / idx.len() as f64).max(0.0);
+            let yv: Vec<f64> = idx.iter().map(|&i| y[i]).collect();
+            (p.noise_var, p.scale) = calibrate(cfg.calibration, &yv, &est);
         }
         Ok(p)
     }
@@ -135,6 +187,9 @@ impl McDropout {
     }
     pub fn noise_var(&self) -> f64 {
         self.noise_var
+    }
+    pub fn sigma_scale(&self) -> f64 {
+        self.scale
     }
 
     /// The M stochastic outputs for `state` under `key` into `out` (length M), data units.
@@ -312,10 +367,13 @@ impl ErrorPredictor for McDropout {
 
 impl McDropout {
     pub(crate) fn write(&self, w: &mut TensorWriter, prefix: &str) -> serde_json::Value {
+        w.put_vec(
+            &format!("{prefix}.calibration"),
+            &[self.noise_var, self.scale],
+        );
         let meta = McMeta {
             net: self.net.write(w, prefix),
             samples: self.samples,
-            noise_var: self.noise_var,
         };
         serde_json::to_value(meta).unwrap_or(serde_json::Value::Null)
     }
@@ -327,6 +385,7 @@ impl McDropout {
     ) -> Result<Self, PredictorError> {
         let meta: McMeta = meta_from(meta)?;
         let net = Mlp::read(r, prefix, &meta.net)?;
-        McDropout::new(net, meta.samples, meta.noise_var)
+        let c = r.vec(&format!("{prefix}.calibration"), 2)?;
+        McDropout::new(net, meta.samples, c[0], c[1])
     }
 }

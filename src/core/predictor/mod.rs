@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 
 pub use ensemble::{Ensemble, EnsembleConfig};
 pub use gp::{ExactGp, GpConfig, RbfHyper, SparseGp};
-pub use mc_dropout::{McDropout, McDropoutConfig};
+pub use mc_dropout::{Calibration, McDropout, McDropoutConfig};
 
 use super::nn::NnError;
 use super::rng;
