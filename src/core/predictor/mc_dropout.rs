@@ -101,6 +101,8 @@ pub struct McDropout {
     noise_var: f64,
     scale: f64,
     keep_thr: u64,
+    widths: Vec<usize>,
+    max_width: usize,
 }
 
 /// Per-thread buffers of the hot path: grown on the first decision, reused after.
@@ -137,12 +139,16 @@ impl McDropout {
             return Err(PredictorError::Config(format!("noise_var {noise_var}")));
         }
         let keep = 1.0 - net.spec().dropout;
+        let widths = net.spec().widths();
+        let max_width = widths.iter().copied().max().unwrap_or(1);
         Ok(McDropout {
             keep_thr: (keep * 4_294_967_296.0) as u64,
             net,
             samples,
             noise_var,
             scale,
+            widths,
+            max_width,
         })
     }
 
@@ -205,8 +211,12 @@ impl McDropout {
         let m = self.samples;
         let ws = self.net.weights();
         let bs = self.net.biases();
-        let widths = self.net.spec().widths();
-        let maxw = widths.iter().copied().max().unwrap_or(1);
+        let widths = &self.widths;
+        let maxw = self.max_width;
+        if state.len() != widths[0] || out.len() < m {
+            out.iter_mut().for_each(|o| *o = f64::NAN);
+            return;
+        }
         let need = widths[0] + maxw + 2 * maxw * m;
         if scratch.len() < need {
             scratch.resize(need, 0.0);
@@ -263,13 +273,12 @@ impl McDropout {
                 let a = &cur[s * wi..(s + 1) * wi];
                 let z = &mut nxt[s * wo..(s + 1) * wo];
                 z.copy_from_slice(b);
-                for j in 0..wi {
-                    let aj = a[j];
-                    if aj != 0.0 {
-                        let col = &w[j * wo..(j + 1) * wo];
-                        for o in 0..wo {
-                            z[o] += aj * col[o];
-                        }
+                // no skipping of zero activations: with random dropout masks the branch
+                // mispredicts more than the multiply-adds it saves
+                for (j, &aj) in a.iter().enumerate() {
+                    let col = &w[j * wo..(j + 1) * wo];
+                    for (zo, wv) in z.iter_mut().zip(col) {
+                        *zo += aj * wv;
                     }
                 }
             }
