@@ -239,3 +239,52 @@ fn ensemble_sigma_grows_away_from_data() {
     let (one, _) = coverage(&p, 2, 0.05);
     assert!(one > 0.9, "one-sided coverage {one}");
 }
+
+/// The allocation-free MC-dropout hot path equals the generic training-time forward pass of
+/// the network (nalgebra products) with the same dropout masks, for several shapes and keys,
+/// and its masks keep units at the configured rate.
+#[test]
+fn mc_dropout_fast_path_equals_generic_forward_with_same_masks() {
+    let (x, y) = data(5, 300, 0.05, 21);
+    for (hidden, samples) in [(vec![16, 16], 32), (vec![7, 5, 9], 13), (vec![12], 3)] {
+        let c = McDropoutConfig {
+            hidden: hidden.clone(),
+            samples,
+            calibration: Calibration::None,
+            ..McDropoutConfig::default()
+        };
+        let mut c = c;
+        c.train.epochs = 5;
+        let p = McDropout::fit(&c, &x, &y, 4).unwrap();
+        let (ym, ys) = (p.net().y_norm().mean[0], p.net().y_norm().scale[0]);
+        let (mut kept, mut total) = (0usize, 0usize);
+        for key in [0u64, 1, 0xDEAD_BEEF, u64::MAX] {
+            let s: Vec<f64> = x.column(key as usize % 300).iter().copied().collect();
+            let masks = p.masks(key);
+            assert_eq!(masks.len(), hidden.len());
+            for m in &masks {
+                kept += m.iter().filter(|v| **v > 0.0).count();
+                total += m.len();
+            }
+            let xs = DMatrix::from_fn(5, samples, |i, _| s[i]);
+            let reference = p.net().forward_masked(&xs, &masks).unwrap();
+            let mut fast = vec![0.0; samples];
+            p.sample_outputs(&s, key, &mut fast);
+            for (k, f) in fast.iter().enumerate() {
+                let r = reference[(0, k)] * ys + ym;
+                assert!(
+                    (f - r).abs() <= 1e-12 * r.abs().max(1.0),
+                    "{hidden:?} M={samples} key={key} pass {k}: fast {f} vs generic {r}"
+                );
+            }
+            let e = p.predict(&s, key);
+            let n = samples as f64;
+            let mean = fast.iter().sum::<f64>() / n;
+            let var = fast.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+            assert!((e.mu - mean).abs() <= 1e-12 * mean.abs().max(1.0));
+            assert!((e.sigma - var.sqrt()).abs() <= 1e-9 * var.sqrt().max(1e-3));
+        }
+        let rate = kept as f64 / total as f64;
+        assert!((rate - 0.8).abs() < 0.06, "keep rate {rate} ({kept}/{total})");
+    }
+}

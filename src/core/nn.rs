@@ -850,12 +850,22 @@ impl Mlp {
     /// Deterministic forward pass of one sample into `out` (data units), using `scratch`
     /// (grown on first use, then reused: no allocation after warm-up).
     pub fn forward_into(&self, x: &[f64], out: &mut [f64], scratch: &mut Vec<f64>) {
-        let widths = self.spec.widths();
-        let maxw = widths.iter().copied().max().unwrap_or(1);
-        if scratch.len() < 2 * maxw {
-            scratch.resize(2 * maxw, 0.0);
-        }
-        let (a, b) = scratch.split_at_mut(maxw);
+        let maxw = self
+            .weights
+            .iter()
+            .map(|w| w.nrows())
+            .fold(self.spec.input, usize::max);
+        // small nets (every width <= 64) run on the stack, larger ones in `scratch`
+        let mut stack = [0.0f64; 128];
+        let buf: &mut [f64] = if maxw <= 64 {
+            &mut stack[..2 * maxw]
+        } else {
+            if scratch.len() < 2 * maxw {
+                scratch.resize(2 * maxw, 0.0);
+            }
+            &mut scratch[..2 * maxw]
+        };
+        let (a, b) = buf.split_at_mut(maxw);
         self.x_norm.apply(x, &mut a[..self.spec.input]);
         let last = self.weights.len() - 1;
         let (mut cur, mut nxt) = (a, b);
@@ -863,18 +873,16 @@ impl Mlp {
             let w = &self.weights[l];
             let (wo, wi) = w.shape();
             let ws = w.as_slice();
-            nxt[..wo].copy_from_slice(self.biases[l].as_slice());
-            for j in 0..wi {
-                let aj = cur[j];
-                if aj != 0.0 {
-                    let col = &ws[j * wo..(j + 1) * wo];
-                    for o in 0..wo {
-                        nxt[o] += aj * col[o];
-                    }
+            let z = &mut nxt[..wo];
+            z.copy_from_slice(self.biases[l].as_slice());
+            for (j, &aj) in cur[..wi].iter().enumerate() {
+                let col = &ws[j * wo..(j + 1) * wo];
+                for (zo, wv) in z.iter_mut().zip(col) {
+                    *zo += aj * wv;
                 }
             }
             if l < last {
-                for v in nxt[..wo].iter_mut() {
+                for v in z.iter_mut() {
                     *v = v.max(0.0);
                 }
             }
@@ -885,6 +893,34 @@ impl Mlp {
             Loss::Mse => self.y_norm.invert(&cur[..o], &mut out[..o]),
             Loss::Logistic => out[..o].copy_from_slice(&cur[..o]),
         }
+    }
+
+    /// The training-time forward pass with given dropout masks: every column of `x` (data
+    /// units, `input x n`) through the network with `masks[l]` (`width_l x n`, entries 0 or
+    /// 1/keep) multiplied into the activation of hidden layer l. Output in standardised
+    /// units (`output x n`). The generic reference of the MC-dropout hot path.
+    pub fn forward_masked(
+        &self,
+        x: &DMatrix<f64>,
+        masks: &[DMatrix<f64>],
+    ) -> Result<DMatrix<f64>, NnError> {
+        let widths = self.spec.widths();
+        let n = x.ncols();
+        let ok = x.nrows() == self.spec.input
+            && masks.len() == widths.len() - 2
+            && masks
+                .iter()
+                .enumerate()
+                .all(|(l, m)| m.shape() == (widths[l + 1], n));
+        if !ok {
+            return Err(NnError::Shape("masks do not match the network".into()));
+        }
+        let mut ws = Workspace::new(&widths, n);
+        for (dst, m) in ws.mask.iter_mut().zip(masks) {
+            dst.copy_from(m);
+        }
+        self.forward_ws(&self.x_norm.apply_matrix(x), &mut ws, true);
+        Ok(ws.z[widths.len() - 2].clone())
     }
 
     /// Writes the tensors under `prefix` and returns the metadata to store beside them.

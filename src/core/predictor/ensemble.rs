@@ -204,7 +204,7 @@ impl ErrorPredictor for Ensemble {
             };
             ErrorEstimate {
                 mu: mean,
-                sigma: (var + self.noise_var).sqrt(),
+                sigma: self.scale * (var + self.noise_var).sqrt(),
             }
         })
     }

@@ -100,19 +100,178 @@ pub struct McDropout {
     samples: usize,
     noise_var: f64,
     scale: f64,
-    keep_thr: u64,
+    fast: FastNet,
+}
+
+/// Samples per SIMD block of the hot path; M is padded up to a multiple of it.
+const LANES: usize = 8;
+/// Increment of the counter-based mask stream (SplitMix64's gamma).
+const GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// The network in the layout of the hot path: row-major weights (`out x in`), biases, and
+/// the dropout constants. Built once in [`McDropout::new`].
+#[derive(Debug, Clone, PartialEq)]
+struct FastNet {
+    /// Row-major weights of every layer.
+    w: Vec<Vec<f64>>,
+    b: Vec<Vec<f64>>,
     widths: Vec<usize>,
     max_width: usize,
+    /// M rounded up to a multiple of [`LANES`].
+    padded: usize,
+    /// A unit is kept iff its 16-bit draw is below this (keep probability `thr / 65536`).
+    thr16: u32,
+    inv_keep: f64,
+    dropout: bool,
+}
+
+impl FastNet {
+    fn new(net: &Mlp, samples: usize) -> Self {
+        let widths = net.spec().widths();
+        let w = net
+            .weights()
+            .iter()
+            .map(|m| {
+                let (r, c) = m.shape();
+                let mut v = Vec::with_capacity(r * c);
+                for o in 0..r {
+                    for j in 0..c {
+                        v.push(m[(o, j)]);
+                    }
+                }
+                v
+            })
+            .collect();
+        let b = net.biases().iter().map(|v| v.as_slice().to_vec()).collect();
+        let p = net.spec().dropout;
+        let keep = 1.0 - p;
+        FastNet {
+            w,
+            b,
+            max_width: widths.iter().copied().max().unwrap_or(1),
+            widths,
+            padded: samples.div_ceil(LANES) * LANES,
+            thr16: ((keep * 65536.0).round() as u32).min(65536),
+            inv_keep: if p > 0.0 { 1.0 / keep } else { 1.0 },
+            dropout: p > 0.0,
+        }
+    }
+
+    /// Whether unit `j` of hidden layer `h` is kept in pass `s` under `key`: the reference
+    /// definition of the masks. Bit `g = offset(h) + j * padded + s` of the stream is the
+    /// 16-bit lane `g % 4` of `mix64(key + (g / 4) * GAMMA)`, kept iff below `thr16`.
+    fn kept(&self, key: u64, h: usize, j: usize, s: usize) -> bool {
+        if !self.dropout {
+            return true;
+        }
+        let off: usize = self.widths[1..=h].iter().sum::<usize>() - self.widths[h];
+        let g = (off + j) * self.padded + s;
+        let w = rng::mix64(key.wrapping_add(((g / 4) as u64).wrapping_mul(GAMMA)));
+        (((w >> (16 * (g % 4))) & 0xFFFF) as u32) < self.thr16
+    }
+}
+
+/// `dst[s] = if kept(s) { v[s] } else { 0 }` for one unit's `padded` lanes, drawing 4 lanes per
+/// 64 random bits from counter `ctr` onwards.
+#[inline(always)]
+fn mask_row(dst: &mut [f64], key: u64, ctr: u64, thr: u32) {
+    for (q, quad) in dst.chunks_exact_mut(4).enumerate() {
+        let w = rng::mix64(key.wrapping_add((ctr + q as u64).wrapping_mul(GAMMA)));
+        for (l, v) in quad.iter_mut().enumerate() {
+            let keep = (((w >> (16 * l)) & 0xFFFF) as u32) < thr;
+            *v = if keep { *v } else { 0.0 };
+        }
+    }
+}
+
+/// The M outputs (standardised units) into `out` (length `padded`); `buf` holds
+/// `2 * max_width * padded` values. No allocation.
+#[inline(always)]
+fn fast_forward(f: &FastNet, xs: &[f64], key: u64, out: &mut [f64], buf: &mut [f64]) {
+    let mp = f.padded;
+    let widths = &f.widths;
+    let last = f.w.len() - 1;
+    let (cur0, nxt0) = buf.split_at_mut(f.max_width * mp);
+    let (mut cur, mut nxt) = (cur0, nxt0);
+    // layer 0 is shared by all passes: relu(W0 x + b0) / keep, broadcast, then masked
+    let w1 = widths[1];
+    let w0 = &f.w[0];
+    let mut ctr = 0u64;
+    for o in 0..w1 {
+        let row = &w0[o * widths[0]..(o + 1) * widths[0]];
+        let mut z = f.b[0][o];
+        for (wv, xv) in row.iter().zip(xs) {
+            z += wv * xv;
+        }
+        let v = if last == 0 { z } else { z.max(0.0) * f.inv_keep };
+        let dst = &mut cur[o * mp..(o + 1) * mp];
+        dst.iter_mut().for_each(|d| *d = v);
+        if last > 0 && f.dropout {
+            mask_row(dst, key, ctr, f.thr16);
+        }
+        ctr += (mp / 4) as u64;
+    }
+    for l in 1..=last {
+        let (wi, wo) = (widths[l], widths[l + 1]);
+        let w = &f.w[l];
+        let b = &f.b[l];
+        for o in 0..wo {
+            let row = &w[o * wi..(o + 1) * wi];
+            for blk in 0..mp / LANES {
+                let mut acc = [b[o]; LANES];
+                for (j, &wv) in row.iter().enumerate() {
+                    let a = &cur[j * mp + blk * LANES..j * mp + (blk + 1) * LANES];
+                    for (ac, av) in acc.iter_mut().zip(a) {
+                        *ac += wv * av;
+                    }
+                }
+                nxt[o * mp + blk * LANES..o * mp + (blk + 1) * LANES].copy_from_slice(&acc);
+            }
+            if l < last {
+                let dst = &mut nxt[o * mp..(o + 1) * mp];
+                for v in dst.iter_mut() {
+                    *v = v.max(0.0) * f.inv_keep;
+                }
+                if f.dropout {
+                    mask_row(dst, key, ctr, f.thr16);
+                }
+                ctr += (mp / 4) as u64;
+            }
+        }
+        std::mem::swap(&mut cur, &mut nxt);
+    }
+    out[..mp].copy_from_slice(&cur[..mp]);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+// SAFETY: only called after `is_x86_feature_detected!("avx2")`; AVX2 without FMA rounds every
+// operation exactly as SSE2 does, so both paths give bit-identical results.
+unsafe fn fast_forward_avx2(f: &FastNet, xs: &[f64], key: u64, out: &mut [f64], buf: &mut [f64]) {
+    fast_forward(f, xs, key, out, buf)
+}
+
+fn run_fast(f: &FastNet, xs: &[f64], key: u64, out: &mut [f64], buf: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { fast_forward_avx2(f, xs, key, out, buf) };
+            return;
+        }
+    }
+    fast_forward(f, xs, key, out, buf)
 }
 
 /// Per-thread buffers of the hot path: grown on the first decision, reused after.
 struct Scratch {
     work: Vec<f64>,
     out: Vec<f64>,
+    xs: Vec<f64>,
 }
 
 thread_local! {
-    static SCRATCH: RefCell<Scratch> = const { RefCell::new(Scratch { work: Vec::new(), out: Vec::new() }) };
+    static SCRATCH: RefCell<Scratch> = const { RefCell::new(Scratch { work: Vec::new(), out: Vec::new(), xs: Vec::new() }) };
 }
 
 impl McDropout {
@@ -138,21 +297,17 @@ impl McDropout {
         if !(noise_var >= 0.0 && noise_var.is_finite()) {
             return Err(PredictorError::Config(format!("noise_var {noise_var}")));
         }
-        let keep = 1.0 - net.spec().dropout;
-        let widths = net.spec().widths();
-        let max_width = widths.iter().copied().max().unwrap_or(1);
+        let fast = FastNet::new(&net, samples);
         Ok(McDropout {
-            keep_thr: (keep * 4_294_967_296.0) as u64,
             net,
             samples,
             noise_var,
             scale,
-            widths,
-            max_width,
+            fast,
         })
     }
 
-    /// Trains the network on (x, y) and calibrates the noise term on the validation split.
+    /// Trains the network on (x, y) and calibrates sigma on the validation split.
     pub fn fit(
         cfg: &McDropoutConfig,
         x: &DMatrix<f64>,
@@ -198,148 +353,64 @@ impl McDropout {
         self.scale
     }
 
+    /// The dropout masks the M passes use under `key`, one `width x M` matrix per hidden
+    /// layer, entries 0 or 1/keep: the reference for [`Mlp::forward_masked`] in tests.
+    pub fn masks(&self, key: u64) -> Vec<DMatrix<f64>> {
+        let f = &self.fast;
+        let nh = f.widths.len().saturating_sub(2);
+        (1..=nh)
+            .map(|h| {
+                DMatrix::from_fn(f.widths[h], self.samples, |j, s| {
+                    if f.kept(key, h, j, s) {
+                        f.inv_keep
+                    } else {
+                        0.0
+                    }
+                })
+            })
+            .collect()
+    }
+
     /// The M stochastic outputs for `state` under `key` into `out` (length M), data units.
     /// Exposed for tests and benchmarks; [`ErrorPredictor::predict`] summarises them.
     pub fn sample_outputs(&self, state: &[f64], key: u64, out: &mut [f64]) {
-        SCRATCH.with(|cell| {
-            let mut guard = cell.borrow_mut();
-            self.sample_into(state, key, out, &mut guard.work);
-        })
-    }
-
-    fn sample_into(&self, state: &[f64], key: u64, out: &mut [f64], scratch: &mut Vec<f64>) {
-        let m = self.samples;
-        let ws = self.net.weights();
-        let bs = self.net.biases();
-        let widths = &self.widths;
-        let maxw = self.max_width;
-        if state.len() != widths[0] || out.len() < m {
+        if state.len() != self.input_dim() || out.len() < self.samples {
             out.iter_mut().for_each(|o| *o = f64::NAN);
             return;
         }
-        let need = widths[0] + maxw + 2 * maxw * m;
-        if scratch.len() < need {
-            scratch.resize(need, 0.0);
-        }
-        let (xs, rest) = scratch.split_at_mut(widths[0]);
-        let (h0, rest) = rest.split_at_mut(maxw);
-        let (buf_a, buf_b) = rest.split_at_mut(maxw * m);
-        self.net.x_norm().apply(state, xs);
-        let last = ws.len() - 1;
-        let ym = self.net.y_norm().mean[0];
-        let ys = self.net.y_norm().scale[0];
-        if last == 0 {
-            // no hidden layer: no dropout, all passes agree
-            let w = ws[0].as_slice();
-            let mut z = bs[0][0];
-            for j in 0..xs.len() {
-                z += w[j] * xs[j];
+        SCRATCH.with(|cell| {
+            let mut guard = cell.borrow_mut();
+            let Scratch { work, out: o, xs } = &mut *guard;
+            self.sample_std(state, key, work, o, xs);
+            let (ym, ys) = (self.net.y_norm().mean[0], self.net.y_norm().scale[0]);
+            for (d, v) in out[..self.samples].iter_mut().zip(o.iter()) {
+                *d = v * ys + ym;
             }
-            out.iter_mut().for_each(|o| *o = z * ys + ym);
-            return;
-        }
-        // layer 0, shared by all passes
-        let w0 = ws[0].as_slice();
-        let w1n = widths[1];
-        h0[..w1n].copy_from_slice(bs[0].as_slice());
-        for (j, &xj) in xs.iter().enumerate() {
-            let col = &w0[j * w1n..(j + 1) * w1n];
-            for o in 0..w1n {
-                h0[o] += xj * col[o];
-            }
-        }
-        let mut r = rng::rng_from_key(key);
-        let inv_keep = 1.0 / (1.0 - self.net.spec().dropout);
-        let thr = self.keep_thr;
-        let dropout = self.net.spec().dropout > 0.0;
-        // A = relu(h0) masked, one column per pass
-        fill_masked(
-            &mut buf_a[..w1n * m],
-            &h0[..w1n],
-            w1n,
-            m,
-            dropout,
-            thr,
-            inv_keep,
-            &mut r,
-        );
-        let (mut cur, mut nxt) = (buf_a, buf_b);
-        for l in 1..=last {
-            let wi = widths[l];
-            let wo = widths[l + 1];
-            let w = ws[l].as_slice();
-            let b = bs[l].as_slice();
-            for s in 0..m {
-                let a = &cur[s * wi..(s + 1) * wi];
-                let z = &mut nxt[s * wo..(s + 1) * wo];
-                z.copy_from_slice(b);
-                // no skipping of zero activations: with random dropout masks the branch
-                // mispredicts more than the multiply-adds it saves
-                for (j, &aj) in a.iter().enumerate() {
-                    let col = &w[j * wo..(j + 1) * wo];
-                    for (zo, wv) in z.iter_mut().zip(col) {
-                        *zo += aj * wv;
-                    }
-                }
-            }
-            if l < last {
-                mask_relu(&mut nxt[..wo * m], dropout, thr, inv_keep, &mut r);
-            }
-            std::mem::swap(&mut cur, &mut nxt);
-        }
-        for s in 0..m {
-            out[s] = cur[s] * ys + ym;
-        }
+        })
     }
-}
 
-/// Columns of `dst` (`w x m`) = relu(h) * mask.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-fn fill_masked(
-    dst: &mut [f64],
-    h: &[f64],
-    w: usize,
-    m: usize,
-    dropout: bool,
-    thr: u64,
-    inv_keep: f64,
-    r: &mut rng::CoreRng,
-) {
-    for s in 0..m {
-        dst[s * w..(s + 1) * w].copy_from_slice(h);
-    }
-    mask_relu(dst, dropout, thr, inv_keep, r);
-    let _ = w;
-}
-
-/// In place: v = relu(v) * mask, mask in {0, 1/keep}, two 32-bit draws per 64 random bits.
-#[inline]
-fn mask_relu(v: &mut [f64], dropout: bool, thr: u64, inv_keep: f64, r: &mut rng::CoreRng) {
-    if !dropout {
-        v.iter_mut().for_each(|x| *x = x.max(0.0));
-        return;
-    }
-    let mut chunks = v.chunks_exact_mut(2);
-    for pair in &mut chunks {
-        let bits = rng::bits(r);
-        let k0 = if (bits & 0xFFFF_FFFF) < thr {
-            inv_keep
-        } else {
-            0.0
-        };
-        let k1 = if (bits >> 32) < thr { inv_keep } else { 0.0 };
-        pair[0] = pair[0].max(0.0) * k0;
-        pair[1] = pair[1].max(0.0) * k1;
-    }
-    for x in chunks.into_remainder() {
-        let bits = rng::bits(r);
-        *x = x.max(0.0)
-            * if (bits & 0xFFFF_FFFF) < thr {
-                inv_keep
-            } else {
-                0.0
-            };
+    /// The M outputs in standardised units into `o[..M]`.
+    fn sample_std(
+        &self,
+        state: &[f64],
+        key: u64,
+        work: &mut Vec<f64>,
+        o: &mut Vec<f64>,
+        xs: &mut Vec<f64>,
+    ) {
+        let f = &self.fast;
+        let need = 2 * f.max_width * f.padded;
+        if work.len() < need {
+            work.resize(need, 0.0);
+        }
+        if o.len() < f.padded {
+            o.resize(f.padded, 0.0);
+        }
+        if xs.len() < state.len() {
+            xs.resize(state.len(), 0.0);
+        }
+        self.net.x_norm().apply(state, &mut xs[..state.len()]);
+        run_fast(f, &xs[..state.len()], key, o, work);
     }
 }
 
@@ -354,21 +425,16 @@ impl ErrorPredictor for McDropout {
         }
         SCRATCH.with(|cell| {
             let mut guard = cell.borrow_mut();
-            let Scratch { work, out } = &mut *guard;
+            let Scratch { work, out, xs } = &mut *guard;
+            self.sample_std(state, key, work, out, xs);
             let m = self.samples;
-            if out.len() < m {
-                out.resize(m, 0.0);
-            }
-            self.sample_into(state, key, &mut out[..m], work);
-            let mean = out[..m].iter().sum::<f64>() / m as f64;
-            let var = out[..m]
-                .iter()
-                .map(|v| (v - mean) * (v - mean))
-                .sum::<f64>()
-                / (m - 1) as f64;
+            let o = &out[..m];
+            let mean = o.iter().sum::<f64>() / m as f64;
+            let var = o.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (m - 1) as f64;
+            let (ym, ys) = (self.net.y_norm().mean[0], self.net.y_norm().scale[0]);
             ErrorEstimate {
-                mu: mean,
-                sigma: (var + self.noise_var).sqrt(),
+                mu: mean * ys + ym,
+                sigma: self.scale * (var * ys * ys + self.noise_var).sqrt(),
             }
         })
     }
