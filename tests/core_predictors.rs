@@ -3,7 +3,7 @@
 //! MC-dropout estimates are reproducible from their key.
 
 use bagger::core::predictor::{
-    Calibration, Ensemble, EnsembleConfig, ErrorPredictor, ExactGp, GpConfig, McDropout,
+    Calibration, Ensemble, EnsembleConfig, ErrorPredictor, ExactGp, GpConfig, InducingInit, McDropout,
     McDropoutConfig, SparseGp,
 };
 use bagger::core::rng;
@@ -287,4 +287,49 @@ fn mc_dropout_fast_path_equals_generic_forward_with_same_masks() {
         let rate = kept as f64 / total as f64;
         assert!((rate - 0.8).abs() < 0.06, "keep rate {rate} ({kept}/{total})");
     }
+}
+
+/// The batched GP predictions (one cross covariance, blocked triangular solves) equal the
+/// one-point path, for the exact and the sparse GP (k-means++ and random inducing points).
+#[test]
+fn gp_batch_predictions_equal_single_predictions() {
+    let (x, y) = data(4, 400, 0.05, 51);
+    let (xt, _) = data(4, 150, 0.0, 52);
+    let cfg = GpConfig {
+        restarts: 0,
+        inducing: 60,
+        hyper_subset: 200,
+        ..GpConfig::default()
+    };
+    let exact = ExactGp::fit(&cfg, &x, &y, 3).unwrap();
+    let km = SparseGp::fit(&cfg, &x, &y, 3).unwrap();
+    let rnd = SparseGp::fit(
+        &GpConfig {
+            inducing_init: InducingInit::Random,
+            ..cfg.clone()
+        },
+        &x,
+        &y,
+        3,
+    )
+    .unwrap();
+    assert_eq!(km.num_inducing(), 60);
+    for p in [&exact as &dyn ErrorPredictor, &km, &rnd] {
+        let batch = p.predict_batch(&xt, 0);
+        assert_eq!(batch.len(), 150);
+        for (j, b) in batch.iter().enumerate() {
+            let one = p.predict(xt.column(j).as_slice(), 0);
+            assert!((one.mu - b.mu).abs() < 1e-9, "mu {} vs {}", one.mu, b.mu);
+            assert!(
+                (one.sigma - b.sigma).abs() < 1e-7 * one.sigma.max(1e-3),
+                "sigma {} vs {}",
+                one.sigma,
+                b.sigma
+            );
+        }
+    }
+    // the two inducing choices are different approximations
+    let a = km.predict(xt.column(0).as_slice(), 0);
+    let b = rnd.predict(xt.column(0).as_slice(), 0);
+    assert!((a.mu - b.mu).abs() > 1e-12 || (a.sigma - b.sigma).abs() > 1e-12);
 }

@@ -8,11 +8,13 @@
 //! - [`safety`]: SafeDAgger's classifier.
 //! - [`gate`]: BAgger, DAgger, SafeDAgger, expert-only, novice-only.
 //! - [`learner`]: retraining between episodes.
+//! - [`linalg`]: blocked Cholesky, triangular solves and inverses for the GPs.
 //! - [`model`]: versioned models and their safetensors files.
 
 pub mod dataset;
 pub mod gate;
 pub mod learner;
+pub mod linalg;
 pub mod model;
 pub mod nn;
 pub mod policy;

@@ -19,10 +19,11 @@
 
 use std::cell::RefCell;
 
-use nalgebra::{Cholesky, DMatrix, DVector};
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::{check_xy, meta_from, ErrorEstimate, ErrorPredictor, PredictorError};
+use crate::core::linalg;
 use crate::core::nn::Standardizer;
 use crate::core::rng;
 use crate::core::tensors::{TensorReader, TensorWriter};
@@ -35,6 +36,8 @@ pub struct GpConfig {
     pub exact_max: usize,
     /// Number of inducing points of the sparse GP.
     pub inducing: usize,
+    /// How the sparse GP picks its inducing points among the training inputs.
+    pub inducing_init: InducingInit,
     /// Size of the random subset the sparse GP fits its hyperparameters on.
     pub hyper_subset: usize,
     /// Random restarts of the hyperparameter search (besides the initial values).
@@ -58,7 +61,8 @@ impl Default for GpConfig {
         GpConfig {
             exact_max: 2000,
             inducing: 512,
-            hyper_subset: 1000,
+            inducing_init: InducingInit::KMeansPlusPlus,
+            hyper_subset: 500,
             restarts: 2,
             max_iter: 200,
             normalize_x: true,
@@ -88,6 +92,16 @@ impl GpConfig {
             Err(PredictorError::Config(format!("{self:?}")))
         }
     }
+}
+
+/// Choice of the sparse GP's inducing inputs (seeded either way).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InducingInit {
+    /// k-means++ seeding in the length-scaled input space: well spread over the data.
+    KMeansPlusPlus,
+    /// A uniform random subset.
+    Random,
 }
 
 /// Kernel hyperparameters.
@@ -158,7 +172,96 @@ fn cross_kernel(a: &DMatrix<f64>, b: &DMatrix<f64>, amp: f64) -> DMatrix<f64> {
     k
 }
 
+/// `exp(-0.5 |a_i - a_j|^2)` for every pair of columns of the (already scaled) inputs, both
+/// triangles filled, computed once per pair.
+fn sym_kernel(a: &DMatrix<f64>) -> DMatrix<f64> {
+    let n = a.ncols();
+    let mut k = DMatrix::zeros(n, n);
+    for j in 0..n {
+        let aj = a.column(j);
+        let aj = aj.as_slice();
+        k[(j, j)] = 1.0;
+        for i in j + 1..n {
+            let v = (-0.5 * sqdist(a.column(i).as_slice(), aj)).exp();
+            k[(i, j)] = v;
+        }
+    }
+    for j in 1..n {
+        for i in 0..j {
+            k[(i, j)] = k[(j, i)];
+        }
+    }
+    k
+}
+
+/// As [`cross_kernel`], with the squared distances from one matrix product
+/// (`|a|^2 + |b|^2 - 2 a^T b`): O(m n d) as gemm, for the large cross covariances.
+fn cross_kernel_gemm(a: &DMatrix<f64>, b: &DMatrix<f64>, amp: f64) -> DMatrix<f64> {
+    let na: Vec<f64> = a.column_iter().map(|c| c.norm_squared()).collect();
+    let nb: Vec<f64> = b.column_iter().map(|c| c.norm_squared()).collect();
+    let mut k = DMatrix::zeros(a.ncols(), b.ncols());
+    k.gemm(-2.0, &a.transpose(), b, 0.0);
+    for (j, mut col) in k.column_iter_mut().enumerate() {
+        for (i, v) in col.iter_mut().enumerate() {
+            let d2 = (*v + na[i] + nb[j]).max(0.0);
+            *v = amp * (-0.5 * d2).exp();
+        }
+    }
+    k
+}
+
+/// `k` indices of columns of `x` by k-means++ seeding (D^2 sampling), sorted, seeded.
+fn kmeans_pp(x: &DMatrix<f64>, k: usize, seed: u64) -> Vec<usize> {
+    let n = x.ncols();
+    if k >= n {
+        return (0..n).collect();
+    }
+    let mut r = rng::rng_from_key(seed);
+    let mut chosen = Vec::with_capacity(k);
+    let mut taken = vec![false; n];
+    let mut d2 = vec![f64::INFINITY; n];
+    let mut next = rng::below(&mut r, n);
+    for _ in 0..k {
+        chosen.push(next);
+        taken[next] = true;
+        let c = x.column(next).clone_owned();
+        let cs = c.as_slice();
+        let mut total = 0.0;
+        for (j, dj) in d2.iter_mut().enumerate() {
+            let v = sqdist(x.column(j).as_slice(), cs);
+            if v < *dj {
+                *dj = v;
+            }
+            if taken[j] {
+                *dj = 0.0;
+            }
+            total += *dj;
+        }
+        if !(total > 0.0) {
+            // every remaining point duplicates a chosen one: fill uniformly
+            next = (0..n).find(|j| !taken[*j]).unwrap_or(0);
+            continue;
+        }
+        let mut u = rng::uniform(&mut r) * total;
+        next = n - 1;
+        for (j, dj) in d2.iter().enumerate() {
+            u -= dj;
+            if u < 0.0 && *dj > 0.0 {
+                next = j;
+                break;
+            }
+        }
+        while taken[next] {
+            next = (next + 1) % n;
+        }
+    }
+    chosen.sort_unstable();
+    chosen
+}
+
 /// Log marginal likelihood (normalised targets) and, if asked, its gradient in log space.
+/// One blocked Cholesky per call; the gradient needs `alpha alpha^T - K^-1`, with K^-1 built
+/// from the factor by blocked triangular products (lower triangle only).
 fn lml_and_grad(
     x: &DMatrix<f64>,
     y: &DVector<f64>,
@@ -170,45 +273,57 @@ fn lml_and_grad(
     let n = x.ncols();
     let h = RbfHyper::from_theta(theta, d, cfg.fit_amplitude, cfg.amplitude_init);
     let xs = scale_cols(x, &h.length_scales);
-    let r = cross_kernel(&xs, &xs, 1.0);
-    let mut k = &r * h.amplitude;
+    let r = sym_kernel(&xs);
+    let mut l = &r * h.amplitude;
     for i in 0..n {
-        k[(i, i)] += h.noise + cfg.alpha;
+        l[(i, i)] += h.noise + cfg.alpha;
     }
-    let chol = Cholesky::new(k)?;
-    let a = chol.solve(y);
-    let logdet_half: f64 = chol.l_dirty().diagonal().iter().map(|v| v.ln()).sum();
-    let lml = -0.5 * y.dot(&a) - logdet_half - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln();
+    if !linalg::cholesky_in_place(&mut l) {
+        return None;
+    }
+    let a = linalg::chol_solve(&l, y.as_slice());
+    let logdet_half: f64 = l.diagonal().iter().map(|v| v.ln()).sum();
+    let lml = -0.5 * dot(y.as_slice(), &a)
+        - logdet_half
+        - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln();
     if !lml.is_finite() {
         return None;
     }
     if !grad {
         return Some((lml, Vec::new()));
     }
-    let kinv = chol.inverse();
+    let kinv = linalg::inverse_lower_from_factor(&l);
+    drop(l);
     let mut g = vec![0.0; theta.len()];
     let mut diag_sum = 0.0;
-    for j in 0..n {
-        let xj = xs.column(j);
-        let xj = xj.as_slice();
-        for i in 0..j {
-            let w = a[i] * a[j] - kinv[(i, j)];
-            let c = w * h.amplitude * r[(i, j)];
-            let xi = xs.column(i);
-            let xi = xi.as_slice();
+    let ks = kinv.as_slice();
+    let rs = r.as_slice();
+    let mut acc = vec![0.0; d];
+    let mut amp_acc = 0.0;
+    for i in 0..n {
+        let xi = xs.column(i);
+        let xi = xi.as_slice();
+        let ai = a[i];
+        // column i, rows j > i: contiguous in the column-major lower triangles
+        for j in i + 1..n {
+            let w = ai * a[j] - ks[i * n + j];
+            let c = w * rs[i * n + j];
+            let xj = xs.column(j);
+            let xj = xj.as_slice();
             for dim in 0..d {
                 let dd = xi[dim] - xj[dim];
-                g[dim] += c * dd * dd;
+                acc[dim] += c * dd * dd;
             }
-            if cfg.fit_amplitude {
-                g[d + 1] += c;
-            }
+            amp_acc += c;
         }
-        diag_sum += a[j] * a[j] - kinv[(j, j)];
+        diag_sum += ai * ai - ks[i * n + i];
+    }
+    for dim in 0..d {
+        g[dim] = h.amplitude * acc[dim];
     }
     g[d] = 0.5 * h.noise * diag_sum;
     if cfg.fit_amplitude {
-        g[d + 1] += 0.5 * h.amplitude * diag_sum;
+        g[d + 1] = h.amplitude * amp_acc + 0.5 * h.amplitude * diag_sum;
     }
     Some((lml, g))
 }
@@ -408,19 +523,7 @@ fn prepare(cfg: &GpConfig, x: &DMatrix<f64>, y: &[f64]) -> Prepared {
     }
 }
 
-/// In place: `v = L^-1 v` for lower-triangular column-major `l`.
-fn forward_subst(l: &DMatrix<f64>, v: &mut [f64]) {
-    let n = l.nrows();
-    let ls = l.as_slice();
-    for j in 0..n {
-        let col = &ls[j * n..(j + 1) * n];
-        v[j] /= col[j];
-        let vj = v[j];
-        for i in j + 1..n {
-            v[i] -= col[i] * vj;
-        }
-    }
-}
+use linalg::forward_subst;
 
 thread_local! {
     static SCRATCH: RefCell<(Vec<f64>, Vec<f64>, Vec<f64>)> = const { RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
@@ -502,14 +605,16 @@ impl ExactGp {
         hyper.check(x_train.nrows())?;
         let n = x_train.ncols();
         let xs = scale_cols(&x_train, &hyper.length_scales);
-        let mut k = cross_kernel(&xs, &xs, hyper.amplitude);
+        let mut l = sym_kernel(&xs) * hyper.amplitude;
         for i in 0..n {
-            k[(i, i)] += hyper.noise + alpha_diag;
+            l[(i, i)] += hyper.noise + alpha_diag;
         }
-        let chol = Cholesky::new(k)
-            .ok_or_else(|| PredictorError::Linalg("covariance not positive definite".into()))?;
-        let alpha = chol.solve(&yn);
-        let l = chol.unpack();
+        if !linalg::cholesky_in_place(&mut l) {
+            return Err(PredictorError::Linalg(
+                "covariance not positive definite".into(),
+            ));
+        }
+        let alpha = DVector::from_vec(linalg::chol_solve(&l, yn.as_slice()));
         let logdet_half: f64 = l.diagonal().iter().map(|v| v.ln()).sum();
         let lml = -0.5 * yn.dot(&alpha)
             - logdet_half
@@ -634,6 +739,27 @@ impl ErrorPredictor for ExactGp {
             }
         })
     }
+
+    /// Batched: one cross covariance and one blocked triangular solve for all columns.
+    fn predict_batch(&self, states: &DMatrix<f64>, _key: u64) -> Vec<ErrorEstimate> {
+        if states.nrows() != self.input_dim() {
+            return vec![ErrorEstimate::NAN; states.ncols()];
+        }
+        let q = scale_cols(&self.x_norm.apply_matrix(states), &self.hyper.length_scales);
+        let mut v = cross_kernel_gemm(&self.xs, &q, self.hyper.amplitude); // n x q
+        let mean = v.tr_mul(&self.alpha);
+        linalg::solve_lower_in_place(&self.l, 0, &mut v);
+        (0..q.ncols())
+            .map(|j| {
+                let var = (self.hyper.amplitude + self.hyper.noise - v.column(j).norm_squared())
+                    .max(0.0);
+                ErrorEstimate {
+                    mu: mean[j] * self.y_std + self.y_mean,
+                    sigma: var.sqrt() * self.y_std,
+                }
+            })
+            .collect()
+    }
 }
 
 #[derive(Serialize, Deserialize)]
@@ -686,7 +812,14 @@ impl SparseGp {
         let zidx = if n <= cfg.inducing {
             (0..n).collect()
         } else {
-            subset(n, cfg.inducing, rng::derive(seed, 0x1D))
+            match cfg.inducing_init {
+                InducingInit::Random => subset(n, cfg.inducing, rng::derive(seed, 0x1D)),
+                InducingInit::KMeansPlusPlus => kmeans_pp(
+                    &scale_cols(&p.xs, &hyper.length_scales),
+                    cfg.inducing,
+                    rng::derive(seed, 0x1D),
+                ),
+            }
         };
         let z = p.xs.select_columns(zidx.iter());
         Self::from_inducing(cfg, p, z, hyper)
@@ -725,7 +858,7 @@ impl SparseGp {
         let zs = scale_cols(&z, &hyper.length_scales);
         let xs = scale_cols(&p.xs, &hyper.length_scales);
         let m = z.ncols();
-        let kuf = cross_kernel(&zs, &xs, amp); // m x n
+        let kuf = cross_kernel_gemm(&zs, &xs, amp); // m x n
         let kuu0 = cross_kernel(&zs, &zs, amp);
         let mut jitter = 1e-10 * amp;
         let luu = loop {
@@ -733,8 +866,8 @@ impl SparseGp {
             for i in 0..m {
                 kuu[(i, i)] += jitter;
             }
-            if let Some(c) = Cholesky::new(kuu) {
-                break c.unpack();
+            if linalg::cholesky_in_place(&mut kuu) {
+                break kuu;
             }
             jitter *= 10.0;
             if jitter > 1e-4 * amp {
@@ -743,31 +876,23 @@ impl SparseGp {
                 ));
             }
         };
-        let mut pmat = DMatrix::zeros(m, m);
-        pmat.gemm(1.0, &kuf, &crate::core::nn::tview(&kuf), 0.0);
-        let b = &kuf * &p.yn;
-        // T = Luu^-1 P, then B = I + Luu^-1 T^T / s2
-        let t = luu
-            .solve_lower_triangular(&pmat)
-            .ok_or_else(|| PredictorError::Linalg("triangular solve".into()))?;
-        let mut bm = luu
-            .solve_lower_triangular(&t.transpose())
-            .ok_or_else(|| PredictorError::Linalg("triangular solve".into()))?;
+        // V = Luu^-1 Kuf (m x n, O(n m^2) as blocked gemm), B = I + V V^T / s2
+        let mut v = kuf;
+        linalg::solve_lower_in_place(&luu, 0, &mut v);
+        let b = &v * &p.yn; // Luu^-1 Kuf y
+        let mut bm = linalg::syrk_lower(&v);
+        drop(v);
         bm /= s2;
         for i in 0..m {
             bm[(i, i)] += 1.0;
         }
-        bm = (&bm + bm.transpose()) * 0.5;
-        let lb = Cholesky::new(bm)
-            .ok_or_else(|| PredictorError::Linalg("B not positive definite".into()))?
-            .unpack();
-        let mut c = luu
-            .solve_lower_triangular(&b)
-            .ok_or_else(|| PredictorError::Linalg("triangular solve".into()))?;
-        c = lb
-            .solve_lower_triangular(&c)
-            .ok_or_else(|| PredictorError::Linalg("triangular solve".into()))?
-            / s2;
+        let mut lb = bm;
+        if !linalg::cholesky_in_place(&mut lb) {
+            return Err(PredictorError::Linalg("B not positive definite".into()));
+        }
+        let mut c = b.as_slice().to_vec();
+        forward_subst(&lb, &mut c);
+        let c = DVector::from_vec(c) / s2;
         Ok(SparseGp {
             x_norm: p.x_norm,
             z,
@@ -933,5 +1058,30 @@ impl ErrorPredictor for SparseGp {
                 sigma: var.sqrt() * self.y_std,
             }
         })
+    }
+
+    /// Batched: one cross covariance and two blocked triangular solves for all columns.
+    fn predict_batch(&self, states: &DMatrix<f64>, _key: u64) -> Vec<ErrorEstimate> {
+        if states.nrows() != self.input_dim() {
+            return vec![ErrorEstimate::NAN; states.ncols()];
+        }
+        let q = scale_cols(&self.x_norm.apply_matrix(states), &self.hyper.length_scales);
+        let mut v1 = cross_kernel_gemm(&self.zs, &q, self.hyper.amplitude); // m x q
+        linalg::solve_lower_in_place(&self.luu, 0, &mut v1);
+        let mut v2 = v1.clone();
+        linalg::solve_lower_in_place(&self.lb, 0, &mut v2);
+        let mean = v2.tr_mul(&self.c);
+        (0..q.ncols())
+            .map(|j| {
+                let var = (self.hyper.amplitude + self.hyper.noise
+                    - v1.column(j).norm_squared()
+                    + v2.column(j).norm_squared())
+                .max(0.0);
+                ErrorEstimate {
+                    mu: mean[j] * self.y_std + self.y_mean,
+                    sigma: var.sqrt() * self.y_std,
+                }
+            })
+            .collect()
     }
 }

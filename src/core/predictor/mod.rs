@@ -18,7 +18,7 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
 pub use ensemble::{Ensemble, EnsembleConfig};
-pub use gp::{ExactGp, GpConfig, RbfHyper, SparseGp};
+pub use gp::{ExactGp, GpConfig, InducingInit, RbfHyper, SparseGp};
 pub use mc_dropout::{Calibration, McDropout, McDropoutConfig};
 
 use super::nn::NnError;
