@@ -3,8 +3,8 @@
 //! MC-dropout estimates are reproducible from their key.
 
 use bagger::core::predictor::{
-    Ensemble, EnsembleConfig, ErrorPredictor, ExactGp, GpConfig, McDropout, McDropoutConfig,
-    SparseGp,
+    Calibration, Ensemble, EnsembleConfig, ErrorPredictor, ExactGp, GpConfig, InducingInit, McDropout,
+    McDropoutConfig, SparseGp,
 };
 use bagger::core::rng;
 use nalgebra::DMatrix;
@@ -60,8 +60,12 @@ fn coverage(p: &dyn ErrorPredictor, d: usize, noise: f64) -> (f64, f64) {
 }
 
 fn quick_mc() -> McDropoutConfig {
-    let mut c = McDropoutConfig::default();
-    c.hidden = vec![32, 32];
+    // homoscedastic noise in these data: the constant-noise calibration fits them
+    let mut c = McDropoutConfig {
+        hidden: vec![32, 32],
+        calibration: Calibration::Noise,
+        ..McDropoutConfig::default()
+    };
     c.train.epochs = 150;
     c.train.patience = 20;
     c
@@ -223,12 +227,109 @@ fn sparse_gp_on_more_data_than_inducing_points_covers() {
 #[test]
 fn ensemble_sigma_grows_away_from_data() {
     let (x, y) = data(2, 400, 0.05, 41);
-    let mut c = EnsembleConfig::default();
-    c.members = 4;
+    let mut c = EnsembleConfig {
+        members: 4,
+        calibration: Calibration::Noise,
+        ..EnsembleConfig::default()
+    };
     c.train.epochs = 80;
     let p = Ensemble::fit(&c, &x, &y, 2).unwrap();
     let (near, far) = near_far(&p, 2, 6.0);
     assert!(far > 2.5 * near, "sigma near {near}, far {far}");
     let (one, _) = coverage(&p, 2, 0.05);
     assert!(one > 0.9, "one-sided coverage {one}");
+}
+
+/// The allocation-free MC-dropout hot path equals the generic training-time forward pass of
+/// the network (nalgebra products) with the same dropout masks, for several shapes and keys,
+/// and its masks keep units at the configured rate.
+#[test]
+fn mc_dropout_fast_path_equals_generic_forward_with_same_masks() {
+    let (x, y) = data(5, 300, 0.05, 21);
+    for (hidden, samples) in [(vec![16, 16], 32), (vec![7, 5, 9], 13), (vec![12], 3)] {
+        let c = McDropoutConfig {
+            hidden: hidden.clone(),
+            samples,
+            calibration: Calibration::None,
+            ..McDropoutConfig::default()
+        };
+        let mut c = c;
+        c.train.epochs = 5;
+        let p = McDropout::fit(&c, &x, &y, 4).unwrap();
+        let (ym, ys) = (p.net().y_norm().mean[0], p.net().y_norm().scale[0]);
+        let (mut kept, mut total) = (0usize, 0usize);
+        for key in [0u64, 1, 0xDEAD_BEEF, u64::MAX] {
+            let s: Vec<f64> = x.column(key as usize % 300).iter().copied().collect();
+            let masks = p.masks(key);
+            assert_eq!(masks.len(), hidden.len());
+            for m in &masks {
+                kept += m.iter().filter(|v| **v > 0.0).count();
+                total += m.len();
+            }
+            let xs = DMatrix::from_fn(5, samples, |i, _| s[i]);
+            let reference = p.net().forward_masked(&xs, &masks).unwrap();
+            let mut fast = vec![0.0; samples];
+            p.sample_outputs(&s, key, &mut fast);
+            for (k, f) in fast.iter().enumerate() {
+                let r = reference[(0, k)] * ys + ym;
+                assert!(
+                    (f - r).abs() <= 1e-12 * r.abs().max(1.0),
+                    "{hidden:?} M={samples} key={key} pass {k}: fast {f} vs generic {r}"
+                );
+            }
+            let e = p.predict(&s, key);
+            let n = samples as f64;
+            let mean = fast.iter().sum::<f64>() / n;
+            let var = fast.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+            assert!((e.mu - mean).abs() <= 1e-12 * mean.abs().max(1.0));
+            assert!((e.sigma - var.sqrt()).abs() <= 1e-9 * var.sqrt().max(1e-3));
+        }
+        let rate = kept as f64 / total as f64;
+        assert!((rate - 0.8).abs() < 0.06, "keep rate {rate} ({kept}/{total})");
+    }
+}
+
+/// The batched GP predictions (one cross covariance, blocked triangular solves) equal the
+/// one-point path, for the exact and the sparse GP (k-means++ and random inducing points).
+#[test]
+fn gp_batch_predictions_equal_single_predictions() {
+    let (x, y) = data(4, 400, 0.05, 51);
+    let (xt, _) = data(4, 150, 0.0, 52);
+    let cfg = GpConfig {
+        restarts: 0,
+        inducing: 60,
+        hyper_subset: 200,
+        ..GpConfig::default()
+    };
+    let exact = ExactGp::fit(&cfg, &x, &y, 3).unwrap();
+    let km = SparseGp::fit(&cfg, &x, &y, 3).unwrap();
+    let rnd = SparseGp::fit(
+        &GpConfig {
+            inducing_init: InducingInit::Random,
+            ..cfg.clone()
+        },
+        &x,
+        &y,
+        3,
+    )
+    .unwrap();
+    assert_eq!(km.num_inducing(), 60);
+    for p in [&exact as &dyn ErrorPredictor, &km, &rnd] {
+        let batch = p.predict_batch(&xt, 0);
+        assert_eq!(batch.len(), 150);
+        for (j, b) in batch.iter().enumerate() {
+            let one = p.predict(xt.column(j).as_slice(), 0);
+            assert!((one.mu - b.mu).abs() < 1e-9, "mu {} vs {}", one.mu, b.mu);
+            assert!(
+                (one.sigma - b.sigma).abs() < 1e-7 * one.sigma.max(1e-3),
+                "sigma {} vs {}",
+                one.sigma,
+                b.sigma
+            );
+        }
+    }
+    // the two inducing choices are different approximations
+    let a = km.predict(xt.column(0).as_slice(), 0);
+    let b = rnd.predict(xt.column(0).as_slice(), 0);
+    assert!((a.mu - b.mu).abs() > 1e-12 || (a.sigma - b.sigma).abs() > 1e-12);
 }
