@@ -106,6 +106,14 @@ def summarise(configs: dict[str, Config]) -> dict:
         mean_ep, _, _ = _per_episode(c.runs, "returns")
         # Safety: the episodes whose mean return is worse than twice the expert's cost.
         unsafe = [e for e, v in enumerate(mean_ep) if expert_ep < 0 and v < 2 * expert_ep]
+        # The same, run by run, against the expert on the same seed (the same targets).
+        ref_by_seed = {r.seed: r.returns for r in ref.runs} if ref else {}
+        paired = [
+            (ret, ref_by_seed[r.seed][e])
+            for r in c.runs if r.seed in ref_by_seed
+            for e, ret in enumerate(r.returns) if e < len(ref_by_seed[r.seed])
+        ]
+        worse_paired = sum(1 for ret, exp in paired if exp < 0 and ret < 2 * exp)
         out["configs"][c.name] = {
             "seeds": len(c.runs),
             "episodes": len(mean_ep),
@@ -116,6 +124,9 @@ def summarise(configs: dict[str, Config]) -> dict:
             "cumulative_reward_std": cum[1],
             "fallbacks": sum(r.fallbacks for r in c.runs),
             "episodes_worse_than_2x_expert_cost": unsafe,
+            "run_episodes_worse_than_2x_same_target_expert": worse_paired,
+            "run_episodes_paired": len(paired),
+            "worst_episode_return": min(x for r in c.runs for x in r.returns),
             "first_episode_return_mean": mean_ep[0] if mean_ep else math.nan,
         }
     return out
@@ -123,8 +134,8 @@ def summarise(configs: dict[str, Config]) -> dict:
 
 def table_markdown(summary: dict) -> str:
     lines = [
-        "| configuration | seeds | episodes | queries (mean +- std) | queries / DAgger's | cumulative reward (mean +- std) | episodes worse than 2x expert cost |",
-        "|---|---|---|---|---|---|---|",
+        "| configuration | seeds | episodes | queries (mean +- std) | queries / DAgger's | cumulative reward (mean +- std) | worst episode | mean-curve episodes worse than 2x expert cost | run episodes worse than 2x the expert on the same target |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in summary["configs"].items():
         ratio = s["queries_vs_dagger"]
@@ -132,7 +143,9 @@ def table_markdown(summary: dict) -> str:
             f"| {name} | {s['seeds']} | {s['episodes']} | {s['queries_mean']:.0f} +- {s['queries_std']:.0f} "
             f"| {'%.1f%%' % (100 * ratio) if ratio is not None else '-'} "
             f"| {s['cumulative_reward_mean']:.1f} +- {s['cumulative_reward_std']:.1f} "
-            f"| {len(s['episodes_worse_than_2x_expert_cost'])} |"
+            f"| {s['worst_episode_return']:.2f} "
+            f"| {len(s['episodes_worse_than_2x_expert_cost'])} "
+            f"| {s['run_episodes_worse_than_2x_same_target_expert']} of {s['run_episodes_paired']} |"
         )
     e = summary["expert_return_per_episode"]
     if not math.isnan(e):

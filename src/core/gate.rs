@@ -16,7 +16,6 @@
 use serde::{Deserialize, Serialize};
 
 use super::model::Model;
-use super::predictor::ErrorPredictor;
 use super::rng;
 
 /// Who acts.
@@ -191,7 +190,8 @@ impl Gate for BaggerGate {
         let Some(pred) = &model.predictor else {
             return GateDecision::expert(Reason::NoPredictor, q, self.tau);
         };
-        let est = pred.predict(
+        let est = model.estimate(
+            pred,
             input.state,
             rng::step_key(self.seed, input.episode, input.step),
         );

@@ -37,6 +37,8 @@ pub enum LearnError {
     Predictor(#[from] PredictorError),
     #[error("safety classifier: {0}")]
     Safety(#[from] super::nn::NnError),
+    #[error("novelty prior: {0}")]
+    Novelty(#[from] super::novelty::NoveltyError),
 }
 
 /// Learner settings; defaults are the paper's Reacher settings.
@@ -54,6 +56,8 @@ pub struct LearnerConfig {
     pub action_low: Option<Vec<f64>>,
     pub action_high: Option<Vec<f64>>,
     pub min_samples: usize,
+    /// The novelty prior on psi's sigma (off by default: the paper's gate).
+    pub novelty: super::novelty::NoveltyConfig,
 }
 
 impl Default for LearnerConfig {
@@ -66,6 +70,7 @@ impl Default for LearnerConfig {
             action_low: None,
             action_high: None,
             min_samples: 10,
+            novelty: super::novelty::NoveltyConfig::default(),
         }
     }
 }
@@ -162,6 +167,10 @@ impl Learner {
             )?),
             None => None,
         };
+        let novelty = match &predictor {
+            Some(_) => super::novelty::NoveltyPrior::fit(data, &self.config.novelty)?,
+            None => None,
+        };
         let report = TrainReport {
             version,
             samples: n,
@@ -178,6 +187,7 @@ impl Learner {
                 novice,
                 predictor,
                 safety,
+                novelty,
             },
             report,
         ))

@@ -5,6 +5,7 @@
 //! - [`nn`]: the MLP (ReLU, dropout, Adam, L2, early stopping, standardisation).
 //! - [`policy`]: the novice.
 //! - [`predictor`]: error predictors psi (MC dropout, exact / sparse GP, ensemble).
+//! - [`novelty`]: the novelty prior (a state far from D is unsafe), optional.
 //! - [`safety`]: SafeDAgger's classifier.
 //! - [`gate`]: BAgger, DAgger, SafeDAgger, expert-only, novice-only.
 //! - [`learner`]: retraining between episodes.
@@ -17,6 +18,7 @@ pub mod learner;
 pub mod linalg;
 pub mod model;
 pub mod nn;
+pub mod novelty;
 pub mod policy;
 pub mod predictor;
 pub mod rng;

@@ -5,6 +5,7 @@
 
 use std::path::Path;
 
+use super::novelty::NoveltyPrior;
 use super::policy::{NovicePolicy, PolicyError};
 use super::predictor::{Predictor, PredictorError};
 use super::safety::SafetyClassifier;
@@ -36,6 +37,8 @@ pub struct Model {
     pub novice: NovicePolicy,
     pub predictor: Option<Predictor>,
     pub safety: Option<SafetyClassifier>,
+    /// Inflates psi's sigma away from D (off unless configured).
+    pub novelty: Option<NoveltyPrior>,
 }
 
 impl Model {
@@ -52,6 +55,10 @@ impl Model {
         if let Some(s) = &self.safety {
             let sm = s.write(&mut w, "safety")?;
             w.meta("safety", sm);
+        }
+        if let Some(n) = &self.novelty {
+            let nm = n.write(&mut w, "novelty");
+            w.meta("novelty", nm);
         }
         Ok(w.to_bytes()?)
     }
@@ -76,6 +83,10 @@ impl Model {
             Err(_) => None,
         };
         let d = novice.obs_dim();
+        let novelty = match r.meta("novelty") {
+            Ok(_) => Some(NoveltyPrior::read(&r, "novelty", d)?),
+            Err(_) => None,
+        };
         if let Some(p) = &predictor {
             use super::predictor::ErrorPredictor;
             if p.input_dim() != d {
@@ -98,6 +109,7 @@ impl Model {
             novice,
             predictor,
             safety,
+            novelty,
         })
     }
 
@@ -118,6 +130,21 @@ impl Model {
 
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ModelError> {
         Self::from_bytes(&std::fs::read(path)?)
+    }
+
+    /// psi's estimate in `state`, with the novelty prior applied when the model has one.
+    pub fn estimate(
+        &self,
+        predictor: &Predictor,
+        state: &[f64],
+        key: u64,
+    ) -> super::predictor::ErrorEstimate {
+        use super::predictor::ErrorPredictor;
+        let est = predictor.predict(state, key);
+        match &self.novelty {
+            Some(n) => n.inflate(est, state),
+            None => est,
+        }
     }
 
     pub fn obs_dim(&self) -> usize {

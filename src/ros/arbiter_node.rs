@@ -197,6 +197,18 @@ pub fn param_specs() -> Vec<ParamSpec> {
             false,
         ),
         s(
+            "novelty_std",
+            P::Double(0.0),
+            "novelty prior: error std assumed far from D, added to psi's sigma (0: off, the paper's gate)",
+            false,
+        ),
+        s(
+            "novelty_length",
+            P::Double(1.0),
+            "novelty prior: length scale in standardised state units",
+            false,
+        ),
+        s(
             "oof_folds",
             P::Integer(0),
             "train psi on K-fold out-of-fold novice errors (0: in-sample errors, as the paper)",
@@ -355,6 +367,14 @@ fn learner_config(
     c.action_high = Some(bounds.high.clone());
     c.min_samples = p.usize("min_samples")?;
     c.oof_folds = p.usize("oof_folds")?;
+    c.novelty = crate::core::novelty::NoveltyConfig {
+        std: p.f64("novelty_std")?,
+        length: p.f64("novelty_length")?,
+        ..Default::default()
+    };
+    c.novelty
+        .check()
+        .map_err(|e| RosError::Config(e.to_string()))?;
     Ok(c)
 }
 

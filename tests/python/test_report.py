@@ -39,6 +39,10 @@ def test_table_and_figures(tmp_path: Path) -> None:
     # bagger's mean episode 2 (-6) is exactly 2x the expert's cost: not worse; dagger's are.
     assert b["episodes_worse_than_2x_expert_cost"] == []
     assert d["episodes_worse_than_2x_expert_cost"] == [0, 1]
+    # Paired with the expert on the same seed: bagger's seed-1 episode 1 (-7 vs -2) is worse.
+    assert (b["run_episodes_worse_than_2x_same_target_expert"], b["run_episodes_paired"]) == (1, 4)
+    assert d["run_episodes_worse_than_2x_same_target_expert"] == 4
+    assert b["worst_episode_return"] == -7.0
     table = (out / "table.md").read_text()
     assert table.index("| dagger") < table.index("| bagger")
     assert "70.0%" in table
