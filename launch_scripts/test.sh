@@ -90,7 +90,7 @@ if [[ $DO_PY -eq 1 ]]; then
     [[ -x "$PY" ]] || { echo "[test] $PY missing: run launch_scripts/setup.sh" >&2; exit 1; }
     export ROS_LOG_DIR="${ROS_LOG_DIR:-$ROOT/build/ros-log}"
     export HOME="${HOME:-$ROOT/build}"
-    ( cd "$ROOT" && "$ISO" "$PY" -m pytest -q -p no:cacheprovider \
+    ( cd "$ROOT" && "$ISO" "$PY" -m pytest -q -p no:cacheprovider --rootdir "$ROOT" \
         -W "ignore::DeprecationWarning" sim_bridge/tests tests/python "${PYTEST_EXTRA[@]}" \
         2>&1 | tee "$LOGS/pytest.log" )
     rc=${PIPESTATUS[0]}
