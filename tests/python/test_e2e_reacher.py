@@ -8,7 +8,11 @@ launch_scripts/setup.sh builds), in one namespace, with this test listening on `
   * the model version rises after each episode, and the steps of episode e+1 are gated by the
     version announced after episode e;
   * the arbiter's returns are no worse than the expert's alone on the same seeds by more than
-    RETURN_MARGIN per episode (the expert scores about -3.4 per episode, random torques -42.6).
+    EPISODE_MARGIN in any episode, nor by more than MEAN_MARGIN on average.
+The margins: the expert scores about -3.4 per episode and random torques -42.6 +- 4.0; in the
+paper's Table I BAgger averages -8 per episode over 100 Reacher episodes (-0.8k), about 4 below
+an expert, and "stays expert-like in every episode". So an episode more than 10 below the expert
+(a quarter of the way to random torques) is unsafe, and the mean may trail by at most 5.
 """
 
 from __future__ import annotations
@@ -35,7 +39,8 @@ from sim_bridge.ros_common import QOS_COMMAND, QOS_DECISION
 
 EPISODES = 5
 SEED = 100
-RETURN_MARGIN = 2.0  # per episode, against the expert alone on the same seed
+EPISODE_MARGIN = 10.0  # any one episode, against the expert alone on the same seed
+MEAN_MARGIN = 5.0  # the mean over the episodes
 NS = "/e2e_reacher"
 BAGGER = ROOT / "target" / "release" / "bagger"
 PARAMS = ROOT / "config" / "reacher.yaml"
@@ -195,7 +200,11 @@ def test_five_reacher_episodes_through_the_real_nodes(loop) -> None:
         versions = {d.model_version for d in listener.decisions if d.episode == e}
         assert versions == {after[e - 1]}, (e, versions, after)
 
-    # Safety in return: no worse than the expert alone by more than the margin.
-    for r in rows:
-        expert_return, _, _ = rollout_expert("reacher", int(r["seed"]))
-        assert r["episode_return"] >= expert_return - RETURN_MARGIN, (r, expert_return)
+    # Safety in return: no worse than the expert alone by more than the margins.
+    ours = [r["episode_return"] for r in rows]
+    experts = [rollout_expert("reacher", int(r["seed"]))[0] for r in rows]
+    worst = min(range(EPISODES), key=lambda i: ours[i] - experts[i])
+    assert ours[worst] >= experts[worst] - EPISODE_MARGIN, (
+        f"episode {worst}: return {ours[worst]:.2f}, the expert alone {experts[worst]:.2f}; "
+        f"all: {[round(x, 2) for x in ours]} vs {[round(x, 2) for x in experts]}")
+    assert sum(ours) / EPISODES >= sum(experts) / EPISODES - MEAN_MARGIN, (ours, experts)
