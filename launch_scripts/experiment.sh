@@ -107,7 +107,7 @@ run_one() { # NAME SEED ARGS...
             --seed $((100000 * seed)) --out "$dir" -- "$@" ${EXTRA[@]+"${EXTRA[@]}"} \
             >"$dir/demo.log" 2>&1; then
         echo "$(( $(date +%s) - t0 ))" >"$dir/done"
-        echo "[experiment] $name seed $seed: $(grep -h 'summary\|queries' "$dir/demo.log" | tr -s ' ' | tr '\n' ' ')"
+        echo "[experiment] $name seed $seed ($(cat "$dir/done") s): $(grep -h '\[sim\] summary' "$dir/demo.log" | sed 's/.*summary: //')"
     else
         echo "[experiment] $name seed $seed FAILED (see $dir/demo.log)" >&2
         return 1
