@@ -161,26 +161,34 @@ def plot(configs: dict[str, Config], summary: dict, out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     paths = []
+    e = summary["expert_return_per_episode"]
     for attr, fname, ylabel, title in [
         ("returns", "fig1_reward.png", "reward per episode", "Figure 1: reward per training episode"),
         ("expert_share", "fig2_expert_share.png", "share of steps under expert control",
          "Figure 2: expert share per episode"),
     ]:
-        fig, ax = plt.subplots(figsize=(8, 4.5), dpi=120)
-        for c in _ordered(configs):
-            mean, lo, hi = _per_episode(c.runs, attr)
-            xs = list(range(1, len(mean) + 1))
-            (line,) = ax.plot(xs, mean, label=f"{c.name} ({len(c.runs)} seeds)", lw=1.6)
-            ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.18, lw=0)
-        e = summary["expert_return_per_episode"]
-        if attr == "returns" and not math.isnan(e):
-            ax.axhline(e, color="k", ls="--", lw=1, label=f"expert ({e:.2f})")
-            ax.axhline(2 * e, color="grey", ls=":", lw=1, label="2x expert cost")
-        ax.set_xlabel("episode")
-        ax.set_ylabel(ylabel)
-        ax.set_title(title + " (mean, band = min..max over seeds)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        # Rewards get a second panel near the expert's level, where the safe gates differ.
+        zoom = attr == "returns" and not math.isnan(e) and e < 0
+        fig, axes = plt.subplots(1, 2 if zoom else 1, figsize=(13 if zoom else 8, 4.5), dpi=110,
+                                 squeeze=False)
+        for i, ax in enumerate(axes[0]):
+            for c in _ordered(configs):
+                mean, lo, hi = _per_episode(c.runs, attr)
+                xs = list(range(1, len(mean) + 1))
+                (line,) = ax.plot(xs, mean, label=f"{c.name} ({len(c.runs)} seeds)", lw=1.4)
+                ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.15, lw=0)
+            if attr == "returns" and not math.isnan(e):
+                ax.axhline(e, color="k", ls="--", lw=1, label=f"expert ({e:.2f})")
+                ax.axhline(2 * e, color="grey", ls=":", lw=1, label="2x expert cost")
+            if i == 1:
+                ax.set_ylim(4 * e, 0)
+                ax.set_title("zoom: 0 to 4x the expert's cost")
+            else:
+                ax.set_title(title + "\n(mean; band = min..max over seeds)")
+            ax.set_xlabel("episode")
+            ax.set_ylabel(ylabel)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
         fig.tight_layout()
         p = out / fname
         fig.savefig(p)
