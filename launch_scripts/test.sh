@@ -90,7 +90,9 @@ if [[ $DO_PY -eq 1 ]]; then
     [[ -x "$PY" ]] || { echo "[test] $PY missing: run launch_scripts/setup.sh" >&2; exit 1; }
     export ROS_LOG_DIR="${ROS_LOG_DIR:-$ROOT/build/ros-log}"
     export HOME="${HOME:-$ROOT/build}"
-    ( cd "$ROOT" && "$ISO" "$PY" -m pytest -q -p no:cacheprovider \
+    # tests/python/test_ros_e2e.py is run by `cargo test` (tests/ros_e2e.rs), against the binary
+    # cargo just built: not a second time here.
+    ( cd "$ROOT" && "$ISO" "$PY" -m pytest -q -p no:cacheprovider --ignore=tests/python/test_ros_e2e.py \
         -W "ignore::DeprecationWarning" sim_bridge/tests tests/python "${PYTEST_EXTRA[@]}" \
         2>&1 | tee "$LOGS/pytest.log" )
     rc=${PIPESTATUS[0]}

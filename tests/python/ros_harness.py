@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,9 @@ from bagger_msgs.msg import ArbiterStatus, Command, Decision, EpisodeEvent, Obse
 from diagnostic_msgs.msg import DiagnosticArray
 
 REPO = Path(__file__).resolve().parents[2]
+# Deadlines of waits that depend on DDS discovery. On an idle machine discovery takes < 1 s;
+# on 2 loaded cores a few seconds. See start_nodes() for the one failure a deadline cannot fix.
+DISCOVERY_S = float(os.environ.get("BAGGER_TEST_DISCOVERY_S", "20"))
 OBS_DIM = 10
 ACT_DIM = 2
 
@@ -29,6 +33,10 @@ def bagger_bin() -> str:
     if b:
         return b
     return str(REPO / "target" / "debug" / "bagger")
+
+
+def _join(ns: str, topic: str) -> str:
+    return ("/" + ns.strip("/") + "/" + topic).replace("//", "/")
 
 
 def reliable(depth: int) -> QoSProfile:
@@ -115,14 +123,57 @@ class ScriptedSim(Node):
             rclpy.spin_once(self, timeout_sec=0.005)
         return cond()
 
-    def wait_for_arbiter(self, timeout: float = 30.0) -> None:
-        ok = self.spin_until(
-            lambda: self.status is not None
-            and self.obs_pub.get_subscription_count() > 0
-            and self.count_publishers("command") > 0,
-            timeout,
-        )
-        assert ok, "the arbiter did not come up"
+    def graph(self, ns: str = "/", novice: bool = False,
+              exclude: frozenset = frozenset()) -> dict[str, bool]:
+        """What this participant's DDS discovery has seen of the arbiter (and novice): the
+        endpoints the tests need, each on its own, so a failure says which one is missing.
+        Endpoints of participants in `exclude` (GUID prefixes) are not counted."""
+        def n(infos) -> int:
+            return sum(bytes(i.endpoint_gid[:12]) not in exclude for i in infos)
+
+        def pubs(topic: str) -> int:
+            return n(self.get_publishers_info_by_topic(_join(ns, topic)))
+
+        def subs(topic: str) -> int:
+            return n(self.get_subscriptions_info_by_topic(_join(ns, topic)))
+
+        g = {
+            "arbiter subscribes to observation": subs("observation") > 0,
+            "arbiter subscribes to expert/command": subs("expert/command") > 0,
+            "arbiter subscribes to episode": subs("episode") > 0,
+            "arbiter subscribes to novice/command": subs("novice/command") > 0,
+            "arbiter publishes command": pubs("command") > 0,
+            "arbiter publishes decision": pubs("decision") > 0,
+            "arbiter publishes arbiter/status": pubs("arbiter/status") > 0,
+        }
+        if novice:
+            g["novice subscribes to observation"] = subs("observation") > 1
+            g["novice subscribes to novice/policy"] = subs("novice/policy") > 0
+            g["novice publishes novice/command"] = pubs("novice/command") > 0
+        return g
+
+    def participants_seen(self, ns: str = "/") -> frozenset:
+        """GUID prefixes of every participant with an endpoint on the topics of graph()."""
+        out = set()
+        for t in ("observation", "expert/command", "episode", "novice/policy", "novice/command"):
+            out.update(bytes(i.endpoint_gid[:12]) for i in self.get_subscriptions_info_by_topic(_join(ns, t)))
+        for t in ("command", "decision", "arbiter/status", "novice/command"):
+            out.update(bytes(i.endpoint_gid[:12]) for i in self.get_publishers_info_by_topic(_join(ns, t)))
+        return frozenset(out)
+
+    def wait_for_arbiter(self, timeout: float = DISCOVERY_S, arbiter: "Proc | None" = None) -> None:
+        """Waits until discovery shows every endpoint of the arbiter and its latched status has
+        arrived. Discovery-dependent: the deadline is generous, and a failure names what is
+        missing and shows the arbiter's log."""
+        ok = self.spin_until(lambda: all(self.graph().values()) and self.status is not None, timeout)
+        if not ok:
+            missing = [k for k, v in self.graph().items() if not v]
+            if self.status is None:
+                missing.append("latched arbiter/status received")
+            log = arbiter.text()[-4000:] if arbiter is not None else "(no process given)"
+            raise AssertionError(
+                f"the arbiter did not come up in {timeout:.0f} s: missing {missing}\n"
+                f"--- arbiter log (tail)\n{log}")
 
     def publish_obs(self, e: int, k: int, data: list[float] | None = None) -> list[float]:
         s = state(e, k) if data is None else data
@@ -204,7 +255,53 @@ def start_arbiter(tmp: Path, *extra: str, ros: list[str] | None = None, name: st
     return Proc(args, tmp / f"{name}.log")
 
 
-def start_novice(tmp: Path, ros: list[str] | None = None) -> Proc:
+def start_novice(tmp: Path, ros: list[str] | None = None, name: str = "novice") -> Proc:
     args = [bagger_bin(), "novice", "--ros-args",
             "--params-file", str(REPO / "config" / "reacher.yaml")] + (ros or [])
-    return Proc(args, tmp / "novice.log")
+    return Proc(args, tmp / f"{name}.log")
+
+
+def start_nodes(sim: ScriptedSim, tmp: Path, *extra: str, ros: list[str] | None = None,
+                novice: bool = True, name: str = "arbiter", before_retry=None,
+                attempts: int = 3) -> tuple[Proc, Proc | None]:
+    """Starts the arbiter (and the novice) and waits until `sim` has discovered all their
+    endpoints and received the latched status.
+
+    Why a retry and not a longer wait: under CPU load a start of the RustDDS participants next
+    to a running Fast DDS one sometimes ends with Fast DDS never listing all of the endpoints of
+    one of them, typically every subscription or every publication of a participant (one whole
+    SEDP stream). RustDDS's log shows it matched Fast DDS's SEDP readers, sent the DATA(r)/DATA(w)
+    and their repair, and then saw nothing more to resend; the rclpy graph never shows them
+    (watched for 60 s). Measured (arbiter + novice started 25 times next to one rclpy node, four
+    busy loops on the 2 cores, load average 9-12): 3 and 5 of 25 starts, 0 of 12 without the
+    busy loops; every one was discovered normally on the next start. Waiting longer never helped;
+    a new participant does. So: a generous discovery deadline, then up to `attempts` starts, each
+    logged to stderr, the stopped participants' endpoints not counted for the next start.
+    `before_retry` runs between attempts (e.g. to empty a recording directory)."""
+    last = ""
+    sim.spin_until(lambda: False, 0.0)
+    own = sim.participants_seen()  # the sim's own endpoints (and anything already running)
+    stale = frozenset()
+    for attempt in range(1, attempts + 1):
+        suffix = "" if attempt == 1 else f".retry{attempt - 1}"
+        sim.status = None
+        arb = start_arbiter(tmp, *extra, ros=ros, name=name + suffix)
+        nov = start_novice(tmp, name="novice" + suffix) if novice else None
+        ok = sim.spin_until(lambda: all(sim.graph(novice=novice, exclude=stale).values()), DISCOVERY_S)
+        if ok:
+            sim.wait_for_arbiter(arbiter=arb)
+            return arb, nov
+        missing = [k for k, v in sim.graph(novice=novice, exclude=stale).items() if not v]
+        last = arb.text()[-3000:]
+        print(f"[ros_harness] start {attempt}: after {DISCOVERY_S:.0f} s discovery still lacks "
+              f"{missing}; stopping and starting the nodes again", file=sys.stderr)
+        arb.stop()
+        if nov is not None:
+            nov.stop()
+        # The stopped participants stay in the graph until their lease runs out: what they
+        # had announced must not count for the next start.
+        stale = stale | (sim.participants_seen() - own)
+        if before_retry is not None:
+            before_retry()
+    raise AssertionError(f"the arbiter did not come up after {attempts} starts\n"
+                         f"--- last arbiter log (tail)\n{last}")

@@ -18,7 +18,9 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
 from bagger_msgs.msg import Decision, EpisodeEvent
-from ros_harness import ACT_DIM, OBS_DIM, ScriptedSim, start_arbiter, start_novice, state
+import shutil
+
+from ros_harness import ACT_DIM, OBS_DIM, ScriptedSim, start_arbiter, start_nodes, state
 
 STEPS = 40
 K = 2.0
@@ -133,11 +135,10 @@ def same(a: float, b: float) -> bool:
 
 def test_loop_ucb_recording_swaps_and_runtime_tau(ros, tmp_path: Path) -> None:
     bag = tmp_path / "bag"
-    arb = start_arbiter(tmp_path, "--record-dir", str(bag))
-    nov = start_novice(tmp_path)
     sim = ScriptedSim()
+    arb, nov = start_nodes(sim, tmp_path, "--record-dir", str(bag),
+                           before_retry=lambda: shutil.rmtree(bag, ignore_errors=True))
     try:
-        sim.wait_for_arbiter()
         episodes = 5
         new_tau = 0.05
         versions = []
@@ -191,13 +192,11 @@ def test_loop_ucb_recording_swaps_and_runtime_tau(ros, tmp_path: Path) -> None:
 
 
 def test_faults_every_step_gets_one_valid_command(ros, tmp_path: Path) -> None:
-    arb = start_arbiter(tmp_path, ros=["-p", "novice_timeout_ms:=50.0", "-p", "expert_timeout_ms:=150.0",
-                                       "-p", "fallback:=zero"])
-    nov = start_novice(tmp_path)
     sim = ScriptedSim()
+    arb, nov = start_nodes(sim, tmp_path, ros=["-p", "novice_timeout_ms:=50.0", "-p", "expert_timeout_ms:=150.0",
+                                               "-p", "fallback:=zero"])
     expected = []
     try:
-        sim.wait_for_arbiter()
         # Episode 0 trains a model.
         for k in range(STEPS):
             sim.step(0, k)
@@ -260,10 +259,10 @@ def test_faults_every_step_gets_one_valid_command(ros, tmp_path: Path) -> None:
 
 def test_kill9_and_resume_loses_no_acknowledged_query(ros, tmp_path: Path) -> None:
     bag = tmp_path / "bag"
-    arb = start_arbiter(tmp_path, "--record-dir", str(bag), name="arbiter1")
     sim = ScriptedSim()
+    arb, _ = start_nodes(sim, tmp_path, "--record-dir", str(bag), name="arbiter1", novice=False,
+                         before_retry=lambda: shutil.rmtree(bag, ignore_errors=True))
     try:
-        sim.wait_for_arbiter()
         for e in range(2):
             for k in range(STEPS):
                 sim.step(e, k)
@@ -276,8 +275,10 @@ def test_kill9_and_resume_loses_no_acknowledged_query(ros, tmp_path: Path) -> No
         # The file has no footer now; the resumed arbiter reads what was synced.
         arb2 = start_arbiter(tmp_path, "--resume", str(bag), name="arbiter2")
         sim.status = None
-        sim.spin_until(lambda: sim.status is not None and sim.status.model_version > 0, 60.0)
-        assert sim.status is not None
+        # The killed arbiter's endpoints stay in the graph until its lease runs out, so the
+        # graph cannot tell the new one is up; its latched status with a model can.
+        sim.spin_until(lambda: sim.status is not None and sim.status.model_version > 0, 90.0)
+        assert sim.status is not None, "the resumed arbiter never published its status\n" + arb2.text()[-3000:]
         assert sim.status.dataset_size == acked
         assert sim.status.queries_total == acked
         assert "resumed %d queries" % acked in arb2.text()
@@ -297,10 +298,9 @@ def test_kill9_and_resume_loses_no_acknowledged_query(ros, tmp_path: Path) -> No
 def test_unwritable_recording_dir_arbitration_goes_on(ros, tmp_path: Path) -> None:
     blocker = tmp_path / "a_file"
     blocker.write_text("not a directory")
-    arb = start_arbiter(tmp_path, "--record-dir", str(blocker / "bag"))
     sim = ScriptedSim()
+    arb, _ = start_nodes(sim, tmp_path, "--record-dir", str(blocker / "bag"), novice=False)
     try:
-        sim.wait_for_arbiter()
         for k in range(10):
             sim.step(0, k)
         assert_one_valid_command_per_step(sim, [(0, k) for k in range(10)])
