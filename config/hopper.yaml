@@ -6,6 +6,8 @@
     predictor: gp
     tau: 0.5
     k: 2.0
+    k_mode: fixed            # or calibrated: split-conformal k after each retrain
+    target_miss_rate: 0.05   # calibrated mode only
     mc_samples: 32
     mode: lockstep
     obs_dim: 11

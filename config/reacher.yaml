@@ -7,6 +7,8 @@
     predictor: mc_dropout
     tau: 0.15
     k: 2.0
+    k_mode: fixed            # or calibrated: split-conformal k after each retrain
+    target_miss_rate: 0.05   # calibrated mode only
     mc_samples: 32
     mode: lockstep
     obs_dim: 10

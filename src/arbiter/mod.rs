@@ -19,6 +19,7 @@
 //!
 //! Nothing here blocks, sleeps or allocates per step beyond the messages it returns.
 
+pub mod kmode;
 pub mod validate;
 
 use std::collections::BTreeMap;

@@ -15,7 +15,10 @@
 //! | name | default | meaning |
 //! |---|---|---|
 //! | `tau` | 0.15 | BAgger's bound on `mu + k sigma` |
-//! | `k` | 2.0 | sigmas in the upper confidence bound |
+//! | `k` | 2.0 | sigmas in the upper confidence bound (the fixed `k`) |
+//! | `k_mode` | fixed | `fixed`: `k` as given; `calibrated`: split-conformal `k` after each retrain ([`crate::arbiter::kmode`]) |
+//! | `target_miss_rate` | 0.05 | calibrated mode: the miss rate `k` is calibrated for |
+//! | `calibration_fraction` | 0.2 | calibrated mode: share of D held out for calibration (not trained on) |
 //! | `mc_samples` | 32 | M, MC-dropout passes per decision |
 //! | `gate` | bagger | bagger, dagger, safedagger, expert, novice |
 //! | `predictor` | mc_dropout | mc_dropout, gp, ensemble |
@@ -42,6 +45,7 @@ use super::args::{NodeIdentity, RosArgs};
 use super::diagnostics::{self, RecordingState, Snapshot};
 use super::params::{ParamSet, ParamSpec};
 use super::{init_logging, open_node, publisher, qos, subscription, RosError};
+use crate::arbiter::kmode::{self, KChoice, KMode};
 use crate::arbiter::validate::Bounds;
 use crate::arbiter::{Arbiter, ArbiterConfig, Counters, EpisodeStats, Fallback, Mode, Outcome};
 use crate::core::dataset::Dataset;
@@ -78,6 +82,24 @@ pub fn param_specs() -> Vec<ParamSpec> {
             P::Double(2.0),
             "sigmas in the upper confidence bound",
             true,
+        ),
+        s(
+            "k_mode",
+            P::String("fixed".into()),
+            "fixed|calibrated: k as given, or split-conformal k after each retrain",
+            false,
+        ),
+        s(
+            "target_miss_rate",
+            P::Double(0.05),
+            "calibrated k_mode: target miss rate",
+            false,
+        ),
+        s(
+            "calibration_fraction",
+            P::Double(0.2),
+            "calibrated k_mode: share of D held out (not trained on) to calibrate k",
+            false,
         ),
         s(
             "mc_samples",
@@ -218,6 +240,7 @@ pub struct Settings {
     pub gate: GateConfig,
     pub learner: LearnerConfig,
     pub k: f64,
+    pub k_mode: KMode,
     pub predictor: String,
     pub record_dir: Option<PathBuf>,
     pub record_decisions: bool,
@@ -256,6 +279,12 @@ impl Settings {
         let k = p.f64("k")?;
         check_runtime("tau", &ParameterValue::Double(tau)).map_err(cfg)?;
         check_runtime("k", &ParameterValue::Double(k)).map_err(cfg)?;
+        let k_mode = KMode::parse(
+            &p.string("k_mode")?,
+            p.f64("target_miss_rate")?,
+            p.f64("calibration_fraction")?,
+        )
+        .map_err(cfg)?;
         let gate_s = p.string("gate")?;
         let gate = GateConfig {
             gate: gate_s.parse().map_err(|e| cfg(format!("{e}")))?,
@@ -287,6 +316,7 @@ impl Settings {
             gate,
             learner,
             k,
+            k_mode,
             predictor,
             record_dir: (!record_dir.is_empty()).then(|| PathBuf::from(record_dir)),
             record_decisions: p.bool("record_decisions")?,
@@ -456,7 +486,7 @@ fn now_ns() -> u64 {
 }
 
 struct TrainResult {
-    result: Result<Model, String>,
+    result: Result<(Model, KChoice), String>,
     took: Duration,
     data_len: usize,
 }
@@ -638,6 +668,10 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     let gate = build_gate(&settings.gate).map_err(|e| RosError::Config(e.to_string()))?;
     let mut arb = Arbiter::new(settings.arbiter.clone(), gate);
     let mut gate_cfg = settings.gate.clone();
+    // The `k` parameter; in calibrated mode the gate uses the calibrated k once there is one.
+    let mut fixed_k = settings.k;
+    let mut k_calibrated = false;
+    let mut k_source = "parameter".to_owned();
 
     if let Some(path) = &opts.model {
         let m =
@@ -672,12 +706,11 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         let l = Arc::clone(&learner);
         let tx = train_tx.clone();
         let train_seed = crate::core::rng::derive(seed, version);
+        let k_mode = settings.k_mode;
         tokio::task::spawn_blocking(move || {
             let t0 = Instant::now();
-            let result = l
-                .train(&d, version, train_seed)
-                .map(|(m, _)| m)
-                .map_err(|e| e.to_string());
+            let result =
+                kmode::train(&l, &d, version, train_seed, seed, k_mode).map_err(|e| e.to_string());
             let _ = tx.send(TrainResult {
                 result,
                 took: t0.elapsed(),
@@ -714,10 +747,11 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         ),
     );
     log::info!(
-        "{fqn} up: {obs_topic} -> {cmd_topic} (+ {decision_topic}); gate {} tau {} k {}; {} mode",
+        "{fqn} up: {obs_topic} -> {cmd_topic} (+ {decision_topic}); gate {} tau {} k {} ({}); {} mode",
         arb.gate_name(),
         gate_cfg.tau,
         gate_cfg.k,
+        settings.k_mode.as_str(),
         mode.as_str()
     );
 
@@ -825,7 +859,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                     if data.len() < settings.learner.min_samples.max(2) || settings.gate.gate == crate::core::gate::GateKind::ExpertOnly && !settings.gate.expert_label {
                         // Nothing to learn from.
                         last_episode_processed = last_episode_processed.max(processed);
-                        flush_logs(&mut waiting_logs, arb.model_version(), None);
+                        flush_logs(&mut waiting_logs, arb.model_version(), gate_cfg.k, None);
                         publish_status(&status_pub, status(&arb, last_episode_processed, data.len(), queries_total, last_retrain_s, &rec));
                     } else {
                         if mode == Mode::Realtime {
@@ -846,9 +880,35 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 training = false;
                 last_retrain_s = t.took.as_secs_f64();
                 match t.result {
-                    Ok(m) => {
+                    Ok((m, choice)) => {
                         log::debug!("model {} trained on {} samples in {:.3} s", m.version, t.data_len, last_retrain_s);
                         next_version = m.version + 1;
+                        // The k that gates with this model, swapped with it between two messages.
+                        let k_new = choice.k(fixed_k);
+                        k_source = match &choice {
+                            KChoice::Fixed => "parameter".to_owned(),
+                            KChoice::Calibrated { calibration: c, .. } => format!(
+                                "calibrated for model {}: target miss rate {}, {} held-out residuals (rank {}), raw k {:.4}",
+                                m.version, c.alpha, c.n, c.rank, c.k
+                            ),
+                            KChoice::NotCalibrated { why, held_out } => {
+                                log::warn!("k not calibrated for model {} ({held_out} samples held out): {why}; k = {fixed_k}", m.version);
+                                format!("parameter (not calibrated: {why})")
+                            }
+                        };
+                        k_calibrated = matches!(choice, KChoice::Calibrated { .. });
+                        if k_new != gate_cfg.k {
+                            let mut g = gate_cfg.clone();
+                            g.k = k_new;
+                            match build_gate(&g) {
+                                Ok(gate) => {
+                                    log::info!("k = {k_new:.4} ({k_source})");
+                                    arb.set_gate(gate, g.tau);
+                                    gate_cfg = g;
+                                }
+                                Err(e) => log::error!("k = {k_new} refused by the gate: {e}; keeping k = {}", gate_cfg.k),
+                            }
+                        }
                         publish_policy(&policy_pub, &m);
                         arb.set_model(Some(Arc::new(m)));
                     }
@@ -857,7 +917,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 if let Some(last) = waiting_logs.iter().map(|l| l.episode as i64).max() {
                     last_episode_processed = last_episode_processed.max(last);
                 }
-                flush_logs(&mut waiting_logs, arb.model_version(), Some(t.took));
+                flush_logs(&mut waiting_logs, arb.model_version(), gate_cfg.k, Some(t.took));
                 if train_again {
                     train_again = false;
                     start_training(&data, next_version, &mut training);
@@ -870,7 +930,14 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 let mut g = gate_cfg.clone();
                 match (name.as_str(), &v) {
                     ("tau", ParameterValue::Double(x)) => g.tau = *x,
-                    ("k", ParameterValue::Double(x)) => g.k = *x,
+                    ("k", ParameterValue::Double(x)) => {
+                        fixed_k = *x;
+                        if k_calibrated {
+                            log::info!("k = {x}: the fixed k; the calibrated k {} stays in use until a retrain", gate_cfg.k);
+                            continue;
+                        }
+                        g.k = *x
+                    }
                     _ => continue, // declarations at start-up: nothing changes
                 }
                 if g == gate_cfg {
@@ -899,6 +966,8 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                     gate: arb.gate_name(),
                     tau: gate_cfg.tau,
                     k: gate_cfg.k,
+                    k_mode: settings.k_mode.as_str(),
+                    k_source: &k_source,
                     observation_age: last_obs.map(|t| now - t),
                     novice_age: last_novice.map(|t| now - t),
                     expert_age: last_expert.map(|t| now - t),
@@ -931,10 +1000,10 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     Ok(())
 }
 
-fn flush_logs(logs: &mut Vec<EpisodeLog>, version: u64, retrain: Option<Duration>) {
+fn flush_logs(logs: &mut Vec<EpisodeLog>, version: u64, k: f64, retrain: Option<Duration>) {
     for l in logs.drain(..) {
         log::info!(
-            "episode {:>4}  return {:>9}  steps {:>5}  queries {:>4}  expert share {:>5.1}%  fallback {:>3}  retrain {:>7}  model v{}",
+            "episode {:>4}  return {:>9}  steps {:>5}  queries {:>4}  expert share {:>5.1}%  fallback {:>3}  retrain {:>7}  model v{}  k {:.3}",
             l.episode,
             l.episode_return.map_or("-".to_owned(), |r| format!("{r:.2}")),
             l.stats.steps,
@@ -943,6 +1012,7 @@ fn flush_logs(logs: &mut Vec<EpisodeLog>, version: u64, retrain: Option<Duration
             l.stats.fallback,
             retrain.map_or("-".to_owned(), |d| format!("{:.3}s", d.as_secs_f64())),
             version,
+            k,
         );
     }
 }

@@ -39,6 +39,10 @@ pub struct Snapshot<'a> {
     pub gate: &'a str,
     pub tau: f64,
     pub k: f64,
+    /// `fixed` or `calibrated`.
+    pub k_mode: &'a str,
+    /// Where the `k` in use came from: `parameter`, or the calibration (target, residuals).
+    pub k_source: &'a str,
     pub observation_age: Option<Duration>,
     pub novice_age: Option<Duration>,
     pub expert_age: Option<Duration>,
@@ -107,6 +111,8 @@ pub fn build(s: &Snapshot<'_>) -> DiagnosticArray {
         kv("gate", s.gate),
         kv("tau", s.tau),
         kv("k", s.k),
+        kv("k_mode", s.k_mode),
+        kv("k_source", s.k_source),
         kv("observation_age_ms", age(s.observation_age)),
         kv("novice_command_age_ms", age(s.novice_age)),
         kv("expert_command_age_ms", age(s.expert_age)),
@@ -181,6 +187,8 @@ mod tests {
             gate: "bagger",
             tau: 0.15,
             k: 2.0,
+            k_mode: "fixed",
+            k_source: "parameter",
             observation_age: Some(Duration::from_millis(3)),
             novice_age: None,
             expert_age: None,

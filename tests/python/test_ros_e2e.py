@@ -311,3 +311,46 @@ def test_unwritable_recording_dir_arbitration_goes_on(ros, tmp_path: Path) -> No
     finally:
         sim.destroy_node()
         assert arb.stop() == 0
+
+
+def diag_values(sim: ScriptedSim) -> dict:
+    arb = sim.diagnostics[-1].status[0]
+    return {kv.key: kv.value for kv in arb.values}
+
+
+def test_calibrated_k_mode_gates_with_the_conformal_k(ros, tmp_path: Path) -> None:
+    """k_mode:=calibrated: after a retrain with enough held-out queries the gate's k is the
+    split-conformal one the diagnostics report, every decision's ucb is mu + k sigma with it,
+    and the episode log line shows it."""
+    sim = ScriptedSim()
+    arb, nov = start_nodes(sim, tmp_path, ros=["-p", "k_mode:=calibrated", "-p", "target_miss_rate:=0.1",
+                                               "-p", "calibration_fraction:=0.25"])
+    try:
+        for e in range(3):
+            sim.episode_event(EpisodeEvent.START, e)
+            for k in range(STEPS):
+                sim.step(e, k)
+            sim.end_episode_and_wait(e, STEPS)
+            if e == 1:
+                # Model 2 was trained on the fitting part of ~80 queries; ~20 held out >= 9.
+                sim.diagnostics.clear()
+                assert sim.spin_until(
+                    lambda: sim.diagnostics and diag_values(sim)["k_source"].startswith("calibrated for model 2"),
+                    10.0), (diag_values(sim) if sim.diagnostics else None, arb.text()[-2000:])
+                vals = diag_values(sim)
+                assert vals["k_mode"] == "calibrated"
+                k_cal = float(vals["k"])
+                assert k_cal >= 0.0 and k_cal != K
+        gated = [sim.decisions[(2, k)] for k in range(STEPS)]
+        assert all(d.model_version == 2 for d in gated)
+        evaluated = [d for d in gated if math.isfinite(d.mu) and math.isfinite(d.sigma)]
+        assert evaluated, "no decision of episode 2 evaluated the predictor"
+        for d in evaluated:
+            assert math.isclose(d.ucb, d.mu + k_cal * d.sigma, rel_tol=1e-12, abs_tol=1e-12), (d, k_cal)
+            if d.source == Decision.SOURCE_NOVICE:
+                assert d.ucb <= d.tau
+    finally:
+        sim.destroy_node()
+        assert arb.stop() == 0, arb.text()[-3000:]
+        nov.stop()
+    assert f"model v2  k {k_cal:.3f}" in arb.text()
