@@ -301,3 +301,178 @@ fn queries_only_recording_reproduces_the_queried_decisions() {
         assert_eq!(d.ucb.to_bits(), x.decision.ucb.to_bits());
     }
 }
+
+/// The node's own recorder (`bagger::ros::recorder::Recorder`) with `record_inputs` and
+/// `record_decisions`, fed exactly as `src/ros/arbiter_node.rs` feeds it: every received message
+/// recorded before the arbiter handles it; per outcome the query (synced), then the decision.
+/// `bagger replay`'s engine over that bag reproduces every Decision, step by step, and each one
+/// equals the decision the arbiter made in process.
+#[test]
+fn node_recorder_with_record_inputs_reproduces_every_decision() {
+    use bagger::ros::recorder::{Recorder, RecorderTopics};
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("arbiter_inputs");
+    let model = model();
+    let gate = build_gate(&GateConfig {
+        tau: TAU,
+        seed: SEED,
+        ..GateConfig::default()
+    })
+    .unwrap();
+    let cfg = ArbiterConfig {
+        obs_dim: 11,
+        bounds: Bounds {
+            low: vec![-10.0; 2],
+            high: vec![10.0; 2],
+        },
+        novice_timeout: Duration::from_millis(5),
+        expert_timeout: Duration::from_millis(15),
+        fallback: Fallback::Zero,
+        mode: Mode::Lockstep,
+        seed: SEED,
+        tau: TAU,
+        early_buffer: 8,
+    };
+    let mut arb = Arbiter::new(cfg, gate);
+    arb.set_model(Some(Arc::new(model.clone())));
+    let mut rec = Recorder::new(
+        RecorderTopics {
+            queries: "/queries".into(),
+            decisions: "/decision".into(),
+            observation: "/observation".into(),
+            novice: "/novice/command".into(),
+            expert: "/expert/command".into(),
+        },
+        true,
+        true,
+    );
+    rec.open(&bag, Vec::new());
+    let mut outs: Vec<Outcome> = Vec::new();
+    let emit = |rec: &mut Recorder, o: Vec<Outcome>, outs: &mut Vec<Outcome>| {
+        for o in o {
+            if let Some(q) = &o.query {
+                assert!(rec.query(q), "query on disk");
+            }
+            rec.decision(&o.decision);
+            outs.push(o);
+        }
+    };
+    let t0 = Instant::now();
+    for e in 0..3u32 {
+        let o = arb.start_episode(e);
+        emit(&mut rec, o, &mut outs);
+        for k in 0..80u32 {
+            let now = t0 + Duration::from_millis(20 * (e * 80 + k) as u64);
+            let t = T0_NS + (e * 80 + k) as u64 * DT_NS;
+            let s = state(e, k);
+            let obs = Observation {
+                header: header(t),
+                episode: e,
+                step: k,
+                data: s.clone(),
+            };
+            rec.observation(&obs);
+            let o = arb.on_observation(obs, now);
+            emit(&mut rec, o, &mut outs);
+            // The expert first on odd steps, the novice first on even ones.
+            let novice = (k % 11 != 4).then(|| {
+                let mut a = novice_action(&s);
+                if k == 33 {
+                    a[1] = f64::NAN;
+                }
+                Command {
+                    header: header(t),
+                    episode: e,
+                    step: k,
+                    model_version: 7,
+                    data: a,
+                }
+            });
+            let expert = (k % 9 != 7).then(|| Command {
+                header: header(t),
+                episode: e,
+                step: k,
+                model_version: 0,
+                data: expert_action(&s),
+            });
+            let mut feed = |is_novice: bool, c: Command, at: Instant, outs: &mut Vec<Outcome>| {
+                let o = if is_novice {
+                    rec.novice(&c);
+                    arb.on_novice(c, at)
+                } else {
+                    rec.expert(&c);
+                    arb.on_expert(c, at)
+                };
+                emit(&mut rec, o.into_iter().collect(), outs);
+            };
+            let (first, second) = if k % 2 == 0 {
+                ((true, novice), (false, expert))
+            } else {
+                ((false, expert), (true, novice))
+            };
+            if let Some(c) = first.1 {
+                feed(first.0, c, now + Duration::from_millis(1), &mut outs);
+            }
+            if let Some(c) = second.1 {
+                feed(second.0, c, now + Duration::from_millis(2), &mut outs);
+            }
+            let o = arb.poll(now + Duration::from_millis(16));
+            emit(&mut rec, o.into_iter().collect(), &mut outs);
+        }
+        let (o, _) = arb.end_episode(e, t0 + Duration::from_millis(20 * (e * 80 + 80) as u64));
+        emit(&mut rec, o, &mut outs);
+        rec.checkpoint();
+    }
+    rec.close();
+    assert_eq!(outs.len(), 240);
+    let count = |s: Source| outs.iter().filter(|o| o.source() == Some(s)).count();
+    assert!(
+        count(Source::Novice) > 10 && count(Source::Expert) > 10 && count(Source::Fallback) > 0
+    );
+
+    let loaded = load_bags(&[bag], &BagOptions::default(), &mut |_| {}).unwrap();
+    assert_eq!(
+        loaded.steps.len(),
+        240,
+        "every step, not only the queried ones"
+    );
+    assert_eq!(loaded.recorded.len(), 240);
+    let gate = build_gate(&GateConfig {
+        tau: TAU,
+        seed: SEED,
+        ..GateConfig::default()
+    })
+    .unwrap();
+    let r = replay(
+        gate.as_ref(),
+        Some(&model),
+        &loaded.steps,
+        NoviceSource::Auto,
+        true,
+        &mut |_| {},
+    );
+    let s = summarize(
+        gate.as_ref(),
+        TAU,
+        SEED,
+        &loaded.steps,
+        &r,
+        &loaded.recorded,
+    );
+    assert_eq!(s.recorded_compared, 240);
+    assert_eq!(s.recorded_identical, 240, "{:?}", s.first_difference);
+    // Step by step against what the arbiter decided in process.
+    let by_key: std::collections::HashMap<(u32, u32), &Outcome> = outs
+        .iter()
+        .map(|o| ((o.decision.episode, o.decision.step), o))
+        .collect();
+    for (st, x) in loaded.steps.iter().zip(&r) {
+        let d = &by_key[&(st.episode, st.step)].decision;
+        assert_eq!(d.source, x.source.code(), "{:?}", (st.episode, st.step));
+        assert_eq!(d.reason, x.reason, "{:?}", (st.episode, st.step));
+        assert_eq!(d.query, x.query);
+        assert_eq!(d.mu.to_bits(), x.decision.mu.to_bits());
+        assert_eq!(d.sigma.to_bits(), x.decision.sigma.to_bits());
+        assert_eq!(d.ucb.to_bits(), x.decision.ucb.to_bits());
+    }
+}

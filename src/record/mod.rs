@@ -22,7 +22,7 @@ mod reader;
 mod writer;
 
 pub use cdr::{decode, encode, CDR_LE_HEADER};
-pub use reader::{read_bag, read_file, read_queries, BagContents, RecordedMessage};
+pub use reader::{read_bag, read_file, read_queries, BagContents, FileInfo, RecordedMessage};
 pub use writer::{schema_text, BagWriter, TopicQos};
 
 use std::path::PathBuf;

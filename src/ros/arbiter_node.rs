@@ -31,6 +31,7 @@
 //! | `seed` | 0 | per-step randomness and training seeds |
 //! | `record_dir` | "" | bag directory (also `--record-dir`) |
 //! | `record_decisions` | false | record every Decision too |
+//! | `record_inputs` | false | record the observation, novice/command and expert/command messages too, so that `bagger replay` reproduces every step (with `record_decisions`, checks every Decision) |
 //! | `frame_id` | "" | frame of published headers (empty: the observation's) |
 
 use std::path::PathBuf;
@@ -44,6 +45,7 @@ use tokio::sync::mpsc;
 use super::args::{NodeIdentity, RosArgs};
 use super::diagnostics::{self, RecordingState, Snapshot};
 use super::params::{ParamSet, ParamSpec};
+use super::recorder::{Recorder, RecorderTopics};
 use super::{init_logging, open_node, publisher, qos, subscription, RosError};
 use crate::arbiter::kmode::{self, KChoice, KMode};
 use crate::arbiter::validate::Bounds;
@@ -54,9 +56,9 @@ use crate::core::learner::{Learner, LearnerConfig};
 use crate::core::model::Model;
 use crate::msgs::{
     ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, Header, Observation,
-    PolicyUpdate, QueriedSample, Source,
+    PolicyUpdate, Source,
 };
-use crate::record::{read_queries, BagWriter, TopicQos, QUERIES_TOPIC};
+use crate::record::{read_queries, QUERIES_TOPIC};
 
 /// Default node name.
 pub const NODE_NAME: &str = "bagger_arbiter";
@@ -171,6 +173,12 @@ pub fn param_specs() -> Vec<ParamSpec> {
             false,
         ),
         s(
+            "record_inputs",
+            P::Boolean(false),
+            "record observation, novice/command and expert/command too (replay of every step)",
+            false,
+        ),
+        s(
             "frame_id",
             P::String(String::new()),
             "frame of published headers",
@@ -244,6 +252,7 @@ pub struct Settings {
     pub predictor: String,
     pub record_dir: Option<PathBuf>,
     pub record_decisions: bool,
+    pub record_inputs: bool,
     pub frame_id: String,
 }
 
@@ -320,6 +329,7 @@ impl Settings {
             predictor,
             record_dir: (!record_dir.is_empty()).then(|| PathBuf::from(record_dir)),
             record_decisions: p.bool("record_decisions")?,
+            record_inputs: p.bool("record_inputs")?,
             frame_id: p.string("frame_id")?,
         })
     }
@@ -395,96 +405,6 @@ fn check_runtime(name: &str, v: &ParameterValue) -> Result<(), String> {
     }
 }
 
-struct Recorder {
-    state: RecordingState,
-    writer: Option<BagWriter>,
-    queries_topic: String,
-    decisions_topic: String,
-    recorded: u64,
-}
-
-impl Recorder {
-    const QUERY_QOS: TopicQos = TopicQos {
-        reliable: true,
-        transient_local: false,
-        depth: qos::DECISION_DEPTH as u32,
-    };
-
-    fn fail(&mut self, e: impl std::fmt::Display) {
-        let path = match &self.state {
-            RecordingState::Ok { path, .. } | RecordingState::Failed { path, .. } => path.clone(),
-            RecordingState::Off => String::new(),
-        };
-        log::error!("recording to {path} failed: {e}; arbitration goes on without it");
-        self.state = RecordingState::Failed {
-            path,
-            error: e.to_string(),
-        };
-        self.writer = None;
-    }
-
-    /// Records and syncs a query. `true` when it is on disk.
-    fn query(&mut self, q: &QueriedSample) -> bool {
-        let Some(w) = self.writer.as_mut() else {
-            return false;
-        };
-        let t = q.header.stamp.as_nanos();
-        let r = w
-            .write(&self.queries_topic, &Self::QUERY_QOS, q, now_ns(), t)
-            .and_then(|_| w.sync());
-        match r {
-            Ok(()) => {
-                self.recorded += 1;
-                if let RecordingState::Ok { queries, .. } = &mut self.state {
-                    *queries = self.recorded;
-                }
-                true
-            }
-            Err(e) => {
-                self.fail(e);
-                false
-            }
-        }
-    }
-
-    fn decision(&mut self, d: &Decision) {
-        let Some(w) = self.writer.as_mut() else {
-            return;
-        };
-        let q = qos::as_recorded(&qos::reliable(qos::DECISION_DEPTH));
-        if let Err(e) = w.write(
-            &self.decisions_topic,
-            &q,
-            d,
-            now_ns(),
-            d.header.stamp.as_nanos(),
-        ) {
-            self.fail(e);
-        }
-    }
-
-    fn checkpoint(&mut self) {
-        let Some(w) = self.writer.as_mut() else {
-            return;
-        };
-        if let Err(e) = w.sync().and_then(|_| w.write_metadata_yaml()) {
-            self.fail(e);
-        }
-    }
-
-    fn close(&mut self) {
-        if let Some(mut w) = self.writer.take() {
-            if let Err(e) = w.close() {
-                log::error!("closing the recording: {e}");
-            }
-        }
-    }
-}
-
-fn now_ns() -> u64 {
-    crate::msgs::Time::now().as_nanos()
-}
-
 struct TrainResult {
     result: Result<(Model, KChoice), String>,
     took: Duration,
@@ -541,14 +461,14 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         "observation",
         qos::reliable(qos::OBSERVATION_DEPTH),
     )?;
-    let (_, novice_sub) = subscription::<Command>(
+    let (novice_topic, novice_sub) = subscription::<Command>(
         &mut node,
         &id,
         &remaps,
         "novice/command",
         qos::reliable(qos::COMMAND_DEPTH),
     )?;
-    let (_, expert_sub) = subscription::<Command>(
+    let (expert_topic, expert_sub) = subscription::<Command>(
         &mut node,
         &id,
         &remaps,
@@ -638,31 +558,19 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         .clone()
         .or_else(|| opts.record_dir.clone())
         .or_else(|| settings.record_dir.clone());
-    let mut rec = Recorder {
-        state: RecordingState::Off,
-        writer: None,
-        queries_topic,
-        decisions_topic: decision_topic.clone(),
-        recorded: 0,
-    };
+    let mut rec = Recorder::new(
+        RecorderTopics {
+            queries: queries_topic,
+            decisions: decision_topic.clone(),
+            observation: obs_topic.clone(),
+            novice: novice_topic,
+            expert: expert_topic,
+        },
+        settings.record_decisions,
+        settings.record_inputs,
+    );
     if let Some(dir) = &record_dir {
-        match BagWriter::create(dir, prior_files) {
-            Ok(w) => {
-                log::info!("recording queries to {}", w.path().display());
-                rec.state = RecordingState::Ok {
-                    path: w.path().display().to_string(),
-                    queries: 0,
-                };
-                rec.writer = Some(w);
-            }
-            Err(e) => {
-                rec.state = RecordingState::Ok {
-                    path: dir.display().to_string(),
-                    queries: 0,
-                };
-                rec.fail(e);
-            }
-        }
+        rec.open(dir, prior_files);
     }
 
     let gate = build_gate(&settings.gate).map_err(|e| RosError::Config(e.to_string()))?;
@@ -798,9 +706,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
             }
             *queries_total += 1;
         }
-        if settings.record_decisions {
-            rec.decision(&decision);
-        }
+        rec.decision(&decision);
         *last_source = Source::from_code(decision.source);
         if let Err(e) = decision_pub.publish(decision) {
             log::error!("publishing a decision: {e:?}");
@@ -824,6 +730,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 Ok((o, _)) => {
                     let now = Instant::now();
                     last_obs = Some(now);
+                    rec.observation(&o);
                     outs = arb.on_observation(o, now);
                 }
                 Err(e) => { malformed += 1; log::warn!("unreadable observation: {e:?}"); }
@@ -832,6 +739,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 Ok((c, _)) => {
                     let now = Instant::now();
                     last_expert = Some(now);
+                    rec.expert(&c);
                     outs.extend(arb.on_expert(c, now));
                 }
                 Err(e) => { malformed += 1; log::warn!("unreadable expert command: {e:?}"); }
@@ -840,6 +748,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 Ok((c, _)) => {
                     let now = Instant::now();
                     last_novice = Some(now);
+                    rec.novice(&c);
                     outs.extend(arb.on_novice(c, now));
                 }
                 Err(e) => { malformed += 1; log::warn!("unreadable novice command: {e:?}"); }

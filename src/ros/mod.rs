@@ -12,6 +12,7 @@ pub mod args;
 pub mod diagnostics;
 pub mod novice_node;
 pub mod params;
+pub mod recorder;
 
 use ros2_client::{
     Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,

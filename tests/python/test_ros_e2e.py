@@ -106,6 +106,20 @@ def read_mcap_queries(bag: Path):
     return out
 
 
+def read_mcap_topic(bag: Path, topics: list[str]) -> dict:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out: dict = {t: [] for t in topics}
+    for f in sorted(bag.glob("*.mcap")):
+        with open(f, "rb") as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            for _schema, channel, _message, decoded in reader.iter_decoded_messages(topics=topics):
+                assert "offered_qos_profiles" in channel.metadata
+                out[channel.topic].append(decoded)
+    return out
+
+
 def read_rosbags_queries(bag: Path):
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore, get_types_from_msg
@@ -137,6 +151,7 @@ def test_loop_ucb_recording_swaps_and_runtime_tau(ros, tmp_path: Path) -> None:
     bag = tmp_path / "bag"
     sim = ScriptedSim()
     arb, nov = start_nodes(sim, tmp_path, "--record-dir", str(bag),
+                           ros=["-p", "record_inputs:=true", "-p", "record_decisions:=true"],
                            before_retry=lambda: shutil.rmtree(bag, ignore_errors=True))
     try:
         episodes = 5
@@ -189,6 +204,20 @@ def test_loop_ucb_recording_swaps_and_runtime_tau(ros, tmp_path: Path) -> None:
             assert q.model_version == d.model_version
             assert same(q.mu, d.mu) and same(q.sigma, d.sigma)
             assert len(q.novice_action) in (0, ACT_DIM)
+    # record_inputs / record_decisions: every observation, expert command and decision, as sent.
+    inputs = read_mcap_topic(bag, ["/observation", "/expert/command", "/decision", "/novice/command"])
+    obs = {(m.episode, m.step): list(m.data) for m in inputs["/observation"]}
+    assert obs == {k: sim.sent.obs[k] for k in steps}
+    exp = {(m.episode, m.step): list(m.data) for m in inputs["/expert/command"]}
+    assert exp == {k: sim.sent.expert[k] for k in steps}
+    decs = {(m.episode, m.step): m for m in inputs["/decision"]}
+    assert set(decs) == set(steps)
+    for k in steps:
+        assert (decs[k].source, decs[k].reason, decs[k].query) == (
+            sim.decisions[k].source, sim.decisions[k].reason, sim.decisions[k].query)
+    # The novice's commands arrive after a model exists (episodes 1..4).
+    assert {(m.episode, m.step) for m in inputs["/novice/command"]} <= set(steps)
+    assert len(inputs["/novice/command"]) > 0
 
 
 def test_faults_every_step_gets_one_valid_command(ros, tmp_path: Path) -> None:
