@@ -76,7 +76,7 @@ def main() -> None:
         t_next += period
     end = time.perf_counter_ns() + 500_000_000
     while time.perf_counter_ns() < end:
-        rclpy.spin_once(sim, timeout_sec=0.001)
+        rclpy.spin_once(node, timeout_sec=0.001)
 
     def stats(rx: dict) -> tuple:
         lat = np.array([(rx[key] - t) / 1e6 for key, t in sent.items() if key in rx])
