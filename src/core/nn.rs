@@ -93,6 +93,9 @@ pub struct TrainConfig {
     pub val_fraction: f64,
     /// Stop after this many epochs without a better validation loss (0: never stop early).
     pub patience: usize,
+    /// At least this many optimiser steps: on a small data set (few minibatches per epoch)
+    /// the epoch budget (and the patience) is stretched to reach it.
+    pub min_steps: usize,
 }
 
 impl Default for TrainConfig {
@@ -104,6 +107,7 @@ impl Default for TrainConfig {
             l2: 1e-4,
             val_fraction: 0.1,
             patience: 10,
+            min_steps: 1000,
         }
     }
 }
@@ -714,7 +718,10 @@ impl Mlp {
         let mut train_loss = f64::NAN;
         let mut xb_full = DMatrix::zeros(self.spec.input, bs);
         let mut yb_full = DMatrix::zeros(self.spec.output, bs);
-        for epoch in 0..cfg.epochs {
+        let batches = train_idx.len().div_ceil(bs);
+        let stretch = cfg.min_steps.div_ceil(batches.max(1) * cfg.epochs).max(1);
+        let (max_epochs, patience) = (cfg.epochs * stretch, cfg.patience * stretch);
+        for epoch in 0..max_epochs {
             epochs_run = epoch + 1;
             rng::shuffle(&mut r, &mut train_idx);
             let mut sum_loss = 0.0;
@@ -809,7 +816,7 @@ impl Mlp {
             }
             if vl < best.0 {
                 best = (vl, epoch, self.weights.clone(), self.biases.clone());
-            } else if cfg.patience > 0 && epoch - best.1 >= cfg.patience {
+            } else if patience > 0 && epoch - best.1 >= patience {
                 break;
             }
         }
@@ -843,12 +850,22 @@ impl Mlp {
     /// Deterministic forward pass of one sample into `out` (data units), using `scratch`
     /// (grown on first use, then reused: no allocation after warm-up).
     pub fn forward_into(&self, x: &[f64], out: &mut [f64], scratch: &mut Vec<f64>) {
-        let widths = self.spec.widths();
-        let maxw = widths.iter().copied().max().unwrap_or(1);
-        if scratch.len() < 2 * maxw {
-            scratch.resize(2 * maxw, 0.0);
-        }
-        let (a, b) = scratch.split_at_mut(maxw);
+        let maxw = self
+            .weights
+            .iter()
+            .map(|w| w.nrows())
+            .fold(self.spec.input, usize::max);
+        // small nets (every width <= 64) run on the stack, larger ones in `scratch`
+        let mut stack = [0.0f64; 128];
+        let buf: &mut [f64] = if maxw <= 64 {
+            &mut stack[..2 * maxw]
+        } else {
+            if scratch.len() < 2 * maxw {
+                scratch.resize(2 * maxw, 0.0);
+            }
+            &mut scratch[..2 * maxw]
+        };
+        let (a, b) = buf.split_at_mut(maxw);
         self.x_norm.apply(x, &mut a[..self.spec.input]);
         let last = self.weights.len() - 1;
         let (mut cur, mut nxt) = (a, b);
@@ -856,18 +873,16 @@ impl Mlp {
             let w = &self.weights[l];
             let (wo, wi) = w.shape();
             let ws = w.as_slice();
-            nxt[..wo].copy_from_slice(self.biases[l].as_slice());
-            for j in 0..wi {
-                let aj = cur[j];
-                if aj != 0.0 {
-                    let col = &ws[j * wo..(j + 1) * wo];
-                    for o in 0..wo {
-                        nxt[o] += aj * col[o];
-                    }
+            let z = &mut nxt[..wo];
+            z.copy_from_slice(self.biases[l].as_slice());
+            for (j, &aj) in cur[..wi].iter().enumerate() {
+                let col = &ws[j * wo..(j + 1) * wo];
+                for (zo, wv) in z.iter_mut().zip(col) {
+                    *zo += aj * wv;
                 }
             }
             if l < last {
-                for v in nxt[..wo].iter_mut() {
+                for v in z.iter_mut() {
                     *v = v.max(0.0);
                 }
             }
@@ -878,6 +893,34 @@ impl Mlp {
             Loss::Mse => self.y_norm.invert(&cur[..o], &mut out[..o]),
             Loss::Logistic => out[..o].copy_from_slice(&cur[..o]),
         }
+    }
+
+    /// The training-time forward pass with given dropout masks: every column of `x` (data
+    /// units, `input x n`) through the network with `masks[l]` (`width_l x n`, entries 0 or
+    /// 1/keep) multiplied into the activation of hidden layer l. Output in standardised
+    /// units (`output x n`). The generic reference of the MC-dropout hot path.
+    pub fn forward_masked(
+        &self,
+        x: &DMatrix<f64>,
+        masks: &[DMatrix<f64>],
+    ) -> Result<DMatrix<f64>, NnError> {
+        let widths = self.spec.widths();
+        let n = x.ncols();
+        let ok = x.nrows() == self.spec.input
+            && masks.len() == widths.len() - 2
+            && masks
+                .iter()
+                .enumerate()
+                .all(|(l, m)| m.shape() == (widths[l + 1], n));
+        if !ok {
+            return Err(NnError::Shape("masks do not match the network".into()));
+        }
+        let mut ws = Workspace::new(&widths, n);
+        for (dst, m) in ws.mask.iter_mut().zip(masks) {
+            dst.copy_from(m);
+        }
+        self.forward_ws(&self.x_norm.apply_matrix(x), &mut ws, true);
+        Ok(ws.z[widths.len() - 2].clone())
     }
 
     /// Writes the tensors under `prefix` and returns the metadata to store beside them.
