@@ -15,7 +15,10 @@
 //! | name | default | meaning |
 //! |---|---|---|
 //! | `tau` | 0.15 | BAgger's bound on `mu + k sigma` |
-//! | `k` | 2.0 | sigmas in the upper confidence bound |
+//! | `k` | 2.0 | sigmas in the upper confidence bound (the fixed `k`) |
+//! | `k_mode` | fixed | `fixed`: `k` as given; `calibrated`: split-conformal `k` after each retrain ([`crate::arbiter::kmode`]) |
+//! | `target_miss_rate` | 0.05 | calibrated mode: the miss rate `k` is calibrated for |
+//! | `calibration_fraction` | 0.2 | calibrated mode: share of D held out for calibration (not trained on) |
 //! | `mc_samples` | 32 | M, MC-dropout passes per decision |
 //! | `gate` | bagger | bagger, dagger, safedagger, expert, novice |
 //! | `predictor` | mc_dropout | mc_dropout, gp, ensemble |
@@ -28,6 +31,7 @@
 //! | `seed` | 0 | per-step randomness and training seeds |
 //! | `record_dir` | "" | bag directory (also `--record-dir`) |
 //! | `record_decisions` | false | record every Decision too |
+//! | `record_inputs` | false | record the observation, novice/command and expert/command messages too, so that `bagger replay` reproduces every step (with `record_decisions`, checks every Decision) |
 //! | `frame_id` | "" | frame of published headers (empty: the observation's) |
 
 use std::path::PathBuf;
@@ -41,7 +45,9 @@ use tokio::sync::mpsc;
 use super::args::{NodeIdentity, RosArgs};
 use super::diagnostics::{self, RecordingState, Snapshot};
 use super::params::{ParamSet, ParamSpec};
+use super::recorder::{Recorder, RecorderTopics};
 use super::{init_logging, open_node, publisher, qos, subscription, RosError};
+use crate::arbiter::kmode::{self, KChoice, KMode};
 use crate::arbiter::validate::Bounds;
 use crate::arbiter::{Arbiter, ArbiterConfig, Counters, EpisodeStats, Fallback, Mode, Outcome};
 use crate::core::dataset::Dataset;
@@ -50,9 +56,9 @@ use crate::core::learner::{Learner, LearnerConfig};
 use crate::core::model::Model;
 use crate::msgs::{
     ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, Header, Observation,
-    PolicyUpdate, QueriedSample, Source,
+    PolicyUpdate, Source,
 };
-use crate::record::{read_queries, BagWriter, TopicQos, QUERIES_TOPIC};
+use crate::record::{read_queries, QUERIES_TOPIC};
 
 /// Default node name.
 pub const NODE_NAME: &str = "bagger_arbiter";
@@ -78,6 +84,24 @@ pub fn param_specs() -> Vec<ParamSpec> {
             P::Double(2.0),
             "sigmas in the upper confidence bound",
             true,
+        ),
+        s(
+            "k_mode",
+            P::String("fixed".into()),
+            "fixed|calibrated: k as given, or split-conformal k after each retrain",
+            false,
+        ),
+        s(
+            "target_miss_rate",
+            P::Double(0.05),
+            "calibrated k_mode: target miss rate",
+            false,
+        ),
+        s(
+            "calibration_fraction",
+            P::Double(0.2),
+            "calibrated k_mode: share of D held out (not trained on) to calibrate k",
+            false,
         ),
         s(
             "mc_samples",
@@ -146,6 +170,12 @@ pub fn param_specs() -> Vec<ParamSpec> {
             "record_decisions",
             P::Boolean(false),
             "record every Decision too",
+            false,
+        ),
+        s(
+            "record_inputs",
+            P::Boolean(false),
+            "record observation, novice/command and expert/command too (replay of every step)",
             false,
         ),
         s(
@@ -236,9 +266,11 @@ pub struct Settings {
     pub gate: GateConfig,
     pub learner: LearnerConfig,
     pub k: f64,
+    pub k_mode: KMode,
     pub predictor: String,
     pub record_dir: Option<PathBuf>,
     pub record_decisions: bool,
+    pub record_inputs: bool,
     pub frame_id: String,
 }
 
@@ -274,6 +306,12 @@ impl Settings {
         let k = p.f64("k")?;
         check_runtime("tau", &ParameterValue::Double(tau)).map_err(cfg)?;
         check_runtime("k", &ParameterValue::Double(k)).map_err(cfg)?;
+        let k_mode = KMode::parse(
+            &p.string("k_mode")?,
+            p.f64("target_miss_rate")?,
+            p.f64("calibration_fraction")?,
+        )
+        .map_err(cfg)?;
         let gate_s = p.string("gate")?;
         let gate = GateConfig {
             gate: gate_s.parse().map_err(|e| cfg(format!("{e}")))?,
@@ -305,9 +343,11 @@ impl Settings {
             gate,
             learner,
             k,
+            k_mode,
             predictor,
             record_dir: (!record_dir.is_empty()).then(|| PathBuf::from(record_dir)),
             record_decisions: p.bool("record_decisions")?,
+            record_inputs: p.bool("record_inputs")?,
             frame_id: p.string("frame_id")?,
         })
     }
@@ -392,98 +432,8 @@ fn check_runtime(name: &str, v: &ParameterValue) -> Result<(), String> {
     }
 }
 
-struct Recorder {
-    state: RecordingState,
-    writer: Option<BagWriter>,
-    queries_topic: String,
-    decisions_topic: String,
-    recorded: u64,
-}
-
-impl Recorder {
-    const QUERY_QOS: TopicQos = TopicQos {
-        reliable: true,
-        transient_local: false,
-        depth: qos::DECISION_DEPTH as u32,
-    };
-
-    fn fail(&mut self, e: impl std::fmt::Display) {
-        let path = match &self.state {
-            RecordingState::Ok { path, .. } | RecordingState::Failed { path, .. } => path.clone(),
-            RecordingState::Off => String::new(),
-        };
-        log::error!("recording to {path} failed: {e}; arbitration goes on without it");
-        self.state = RecordingState::Failed {
-            path,
-            error: e.to_string(),
-        };
-        self.writer = None;
-    }
-
-    /// Records and syncs a query. `true` when it is on disk.
-    fn query(&mut self, q: &QueriedSample) -> bool {
-        let Some(w) = self.writer.as_mut() else {
-            return false;
-        };
-        let t = q.header.stamp.as_nanos();
-        let r = w
-            .write(&self.queries_topic, &Self::QUERY_QOS, q, now_ns(), t)
-            .and_then(|_| w.sync());
-        match r {
-            Ok(()) => {
-                self.recorded += 1;
-                if let RecordingState::Ok { queries, .. } = &mut self.state {
-                    *queries = self.recorded;
-                }
-                true
-            }
-            Err(e) => {
-                self.fail(e);
-                false
-            }
-        }
-    }
-
-    fn decision(&mut self, d: &Decision) {
-        let Some(w) = self.writer.as_mut() else {
-            return;
-        };
-        let q = qos::as_recorded(&qos::reliable(qos::DECISION_DEPTH));
-        if let Err(e) = w.write(
-            &self.decisions_topic,
-            &q,
-            d,
-            now_ns(),
-            d.header.stamp.as_nanos(),
-        ) {
-            self.fail(e);
-        }
-    }
-
-    fn checkpoint(&mut self) {
-        let Some(w) = self.writer.as_mut() else {
-            return;
-        };
-        if let Err(e) = w.sync().and_then(|_| w.write_metadata_yaml()) {
-            self.fail(e);
-        }
-    }
-
-    fn close(&mut self) {
-        if let Some(mut w) = self.writer.take() {
-            if let Err(e) = w.close() {
-                log::error!("closing the recording: {e}");
-            }
-        }
-    }
-}
-
-fn now_ns() -> u64 {
-    crate::msgs::Time::now().as_nanos()
-}
-
 struct TrainResult {
-    result: Result<Model, String>,
+    result: Result<(Model, KChoice), String>,
     took: Duration,
     data_len: usize,
 }
@@ -538,14 +488,14 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         "observation",
         qos::reliable(qos::OBSERVATION_DEPTH),
     )?;
-    let (_, novice_sub) = subscription::<Command>(
+    let (novice_topic, novice_sub) = subscription::<Command>(
         &mut node,
         &id,
         &remaps,
         "novice/command",
         qos::reliable(qos::COMMAND_DEPTH),
     )?;
-    let (_, expert_sub) = subscription::<Command>(
+    let (expert_topic, expert_sub) = subscription::<Command>(
         &mut node,
         &id,
         &remaps,
@@ -635,36 +585,28 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         .clone()
         .or_else(|| opts.record_dir.clone())
         .or_else(|| settings.record_dir.clone());
-    let mut rec = Recorder {
-        state: RecordingState::Off,
-        writer: None,
-        queries_topic,
-        decisions_topic: decision_topic.clone(),
-        recorded: 0,
-    };
+    let mut rec = Recorder::new(
+        RecorderTopics {
+            queries: queries_topic,
+            decisions: decision_topic.clone(),
+            observation: obs_topic.clone(),
+            novice: novice_topic,
+            expert: expert_topic,
+        },
+        settings.record_decisions,
+        settings.record_inputs,
+    );
     if let Some(dir) = &record_dir {
-        match BagWriter::create(dir, prior_files) {
-            Ok(w) => {
-                log::info!("recording queries to {}", w.path().display());
-                rec.state = RecordingState::Ok {
-                    path: w.path().display().to_string(),
-                    queries: 0,
-                };
-                rec.writer = Some(w);
-            }
-            Err(e) => {
-                rec.state = RecordingState::Ok {
-                    path: dir.display().to_string(),
-                    queries: 0,
-                };
-                rec.fail(e);
-            }
-        }
+        rec.open(dir, prior_files);
     }
 
     let gate = build_gate(&settings.gate).map_err(|e| RosError::Config(e.to_string()))?;
     let mut arb = Arbiter::new(settings.arbiter.clone(), gate);
     let mut gate_cfg = settings.gate.clone();
+    // The `k` parameter; in calibrated mode the gate uses the calibrated k once there is one.
+    let mut fixed_k = settings.k;
+    let mut k_calibrated = false;
+    let mut k_source = "parameter".to_owned();
 
     if let Some(path) = &opts.model {
         let m =
@@ -699,12 +641,11 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         let l = Arc::clone(&learner);
         let tx = train_tx.clone();
         let train_seed = crate::core::rng::derive(seed, version);
+        let k_mode = settings.k_mode;
         tokio::task::spawn_blocking(move || {
             let t0 = Instant::now();
-            let result = l
-                .train(&d, version, train_seed)
-                .map(|(m, _)| m)
-                .map_err(|e| e.to_string());
+            let result =
+                kmode::train(&l, &d, version, train_seed, seed, k_mode).map_err(|e| e.to_string());
             let _ = tx.send(TrainResult {
                 result,
                 took: t0.elapsed(),
@@ -741,10 +682,11 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         ),
     );
     log::info!(
-        "{fqn} up: {obs_topic} -> {cmd_topic} (+ {decision_topic}); gate {} tau {} k {}; {} mode",
+        "{fqn} up: {obs_topic} -> {cmd_topic} (+ {decision_topic}); gate {} tau {} k {} ({}); {} mode",
         arb.gate_name(),
         gate_cfg.tau,
         gate_cfg.k,
+        settings.k_mode.as_str(),
         mode.as_str()
     );
 
@@ -791,9 +733,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
             }
             *queries_total += 1;
         }
-        if settings.record_decisions {
-            rec.decision(&decision);
-        }
+        rec.decision(&decision);
         *last_source = Source::from_code(decision.source);
         if let Err(e) = decision_pub.publish(decision) {
             log::error!("publishing a decision: {e:?}");
@@ -817,6 +757,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 Ok((o, _)) => {
                     let now = Instant::now();
                     last_obs = Some(now);
+                    rec.observation(&o);
                     outs = arb.on_observation(o, now);
                 }
                 Err(e) => { malformed += 1; log::warn!("unreadable observation: {e:?}"); }
@@ -825,6 +766,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 Ok((c, _)) => {
                     let now = Instant::now();
                     last_expert = Some(now);
+                    rec.expert(&c);
                     outs.extend(arb.on_expert(c, now));
                 }
                 Err(e) => { malformed += 1; log::warn!("unreadable expert command: {e:?}"); }
@@ -833,6 +775,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 Ok((c, _)) => {
                     let now = Instant::now();
                     last_novice = Some(now);
+                    rec.novice(&c);
                     outs.extend(arb.on_novice(c, now));
                 }
                 Err(e) => { malformed += 1; log::warn!("unreadable novice command: {e:?}"); }
@@ -852,7 +795,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                     if data.len() < settings.learner.min_samples.max(2) || settings.gate.gate == crate::core::gate::GateKind::ExpertOnly && !settings.gate.expert_label {
                         // Nothing to learn from.
                         last_episode_processed = last_episode_processed.max(processed);
-                        flush_logs(&mut waiting_logs, arb.model_version(), None);
+                        flush_logs(&mut waiting_logs, arb.model_version(), gate_cfg.k, None);
                         publish_status(&status_pub, status(&arb, last_episode_processed, data.len(), queries_total, last_retrain_s, &rec));
                     } else {
                         if mode == Mode::Realtime {
@@ -873,9 +816,35 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 training = false;
                 last_retrain_s = t.took.as_secs_f64();
                 match t.result {
-                    Ok(m) => {
+                    Ok((m, choice)) => {
                         log::debug!("model {} trained on {} samples in {:.3} s", m.version, t.data_len, last_retrain_s);
                         next_version = m.version + 1;
+                        // The k that gates with this model, swapped with it between two messages.
+                        let k_new = choice.k(fixed_k);
+                        k_source = match &choice {
+                            KChoice::Fixed => "parameter".to_owned(),
+                            KChoice::Calibrated { calibration: c, .. } => format!(
+                                "calibrated for model {}: target miss rate {}, {} held-out residuals (rank {}), raw k {:.4}",
+                                m.version, c.alpha, c.n, c.rank, c.k
+                            ),
+                            KChoice::NotCalibrated { why, held_out } => {
+                                log::warn!("k not calibrated for model {} ({held_out} samples held out): {why}; k = {fixed_k}", m.version);
+                                format!("parameter (not calibrated: {why})")
+                            }
+                        };
+                        k_calibrated = matches!(choice, KChoice::Calibrated { .. });
+                        if k_new != gate_cfg.k {
+                            let mut g = gate_cfg.clone();
+                            g.k = k_new;
+                            match build_gate(&g) {
+                                Ok(gate) => {
+                                    log::info!("k = {k_new:.4} ({k_source})");
+                                    arb.set_gate(gate, g.tau);
+                                    gate_cfg = g;
+                                }
+                                Err(e) => log::error!("k = {k_new} refused by the gate: {e}; keeping k = {}", gate_cfg.k),
+                            }
+                        }
                         publish_policy(&policy_pub, &m);
                         arb.set_model(Some(Arc::new(m)));
                     }
@@ -884,7 +853,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 if let Some(last) = waiting_logs.iter().map(|l| l.episode as i64).max() {
                     last_episode_processed = last_episode_processed.max(last);
                 }
-                flush_logs(&mut waiting_logs, arb.model_version(), Some(t.took));
+                flush_logs(&mut waiting_logs, arb.model_version(), gate_cfg.k, Some(t.took));
                 if train_again {
                     train_again = false;
                     start_training(&data, next_version, &mut training);
@@ -897,7 +866,14 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 let mut g = gate_cfg.clone();
                 match (name.as_str(), &v) {
                     ("tau", ParameterValue::Double(x)) => g.tau = *x,
-                    ("k", ParameterValue::Double(x)) => g.k = *x,
+                    ("k", ParameterValue::Double(x)) => {
+                        fixed_k = *x;
+                        if k_calibrated {
+                            log::info!("k = {x}: the fixed k; the calibrated k {} stays in use until a retrain", gate_cfg.k);
+                            continue;
+                        }
+                        g.k = *x
+                    }
                     _ => continue, // declarations at start-up: nothing changes
                 }
                 if g == gate_cfg {
@@ -926,6 +902,8 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                     gate: arb.gate_name(),
                     tau: gate_cfg.tau,
                     k: gate_cfg.k,
+                    k_mode: settings.k_mode.as_str(),
+                    k_source: &k_source,
                     observation_age: last_obs.map(|t| now - t),
                     novice_age: last_novice.map(|t| now - t),
                     expert_age: last_expert.map(|t| now - t),
@@ -958,10 +936,10 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     Ok(())
 }
 
-fn flush_logs(logs: &mut Vec<EpisodeLog>, version: u64, retrain: Option<Duration>) {
+fn flush_logs(logs: &mut Vec<EpisodeLog>, version: u64, k: f64, retrain: Option<Duration>) {
     for l in logs.drain(..) {
         log::info!(
-            "episode {:>4}  return {:>9}  steps {:>5}  queries {:>4}  expert share {:>5.1}%  fallback {:>3}  retrain {:>7}  model v{}",
+            "episode {:>4}  return {:>9}  steps {:>5}  queries {:>4}  expert share {:>5.1}%  fallback {:>3}  retrain {:>7}  model v{}  k {:.3}",
             l.episode,
             l.episode_return.map_or("-".to_owned(), |r| format!("{r:.2}")),
             l.stats.steps,
@@ -970,6 +948,7 @@ fn flush_logs(logs: &mut Vec<EpisodeLog>, version: u64, retrain: Option<Duration
             l.stats.fallback,
             retrain.map_or("-".to_owned(), |d| format!("{:.3}s", d.as_secs_f64())),
             version,
+            k,
         );
     }
 }

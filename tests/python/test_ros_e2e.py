@@ -18,7 +18,9 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
 from bagger_msgs.msg import Decision, EpisodeEvent
-from ros_harness import ACT_DIM, OBS_DIM, ScriptedSim, start_arbiter, start_novice, state
+import shutil
+
+from ros_harness import ACT_DIM, OBS_DIM, ScriptedSim, start_arbiter, start_nodes, state
 
 STEPS = 40
 K = 2.0
@@ -104,6 +106,20 @@ def read_mcap_queries(bag: Path):
     return out
 
 
+def read_mcap_topic(bag: Path, topics: list[str]) -> dict:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out: dict = {t: [] for t in topics}
+    for f in sorted(bag.glob("*.mcap")):
+        with open(f, "rb") as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            for _schema, channel, _message, decoded in reader.iter_decoded_messages(topics=topics):
+                assert "offered_qos_profiles" in channel.metadata
+                out[channel.topic].append(decoded)
+    return out
+
+
 def read_rosbags_queries(bag: Path):
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore, get_types_from_msg
@@ -133,11 +149,11 @@ def same(a: float, b: float) -> bool:
 
 def test_loop_ucb_recording_swaps_and_runtime_tau(ros, tmp_path: Path) -> None:
     bag = tmp_path / "bag"
-    arb = start_arbiter(tmp_path, "--record-dir", str(bag))
-    nov = start_novice(tmp_path)
     sim = ScriptedSim()
+    arb, nov = start_nodes(sim, tmp_path, "--record-dir", str(bag),
+                           ros=["-p", "record_inputs:=true", "-p", "record_decisions:=true"],
+                           before_retry=lambda: shutil.rmtree(bag, ignore_errors=True))
     try:
-        sim.wait_for_arbiter()
         episodes = 5
         new_tau = 0.05
         versions = []
@@ -188,16 +204,28 @@ def test_loop_ucb_recording_swaps_and_runtime_tau(ros, tmp_path: Path) -> None:
             assert q.model_version == d.model_version
             assert same(q.mu, d.mu) and same(q.sigma, d.sigma)
             assert len(q.novice_action) in (0, ACT_DIM)
+    # record_inputs / record_decisions: every observation, expert command and decision, as sent.
+    inputs = read_mcap_topic(bag, ["/observation", "/expert/command", "/decision", "/novice/command"])
+    obs = {(m.episode, m.step): list(m.data) for m in inputs["/observation"]}
+    assert obs == {k: sim.sent.obs[k] for k in steps}
+    exp = {(m.episode, m.step): list(m.data) for m in inputs["/expert/command"]}
+    assert exp == {k: sim.sent.expert[k] for k in steps}
+    decs = {(m.episode, m.step): m for m in inputs["/decision"]}
+    assert set(decs) == set(steps)
+    for k in steps:
+        assert (decs[k].source, decs[k].reason, decs[k].query) == (
+            sim.decisions[k].source, sim.decisions[k].reason, sim.decisions[k].query)
+    # The novice's commands arrive after a model exists (episodes 1..4).
+    assert {(m.episode, m.step) for m in inputs["/novice/command"]} <= set(steps)
+    assert len(inputs["/novice/command"]) > 0
 
 
 def test_faults_every_step_gets_one_valid_command(ros, tmp_path: Path) -> None:
-    arb = start_arbiter(tmp_path, ros=["-p", "novice_timeout_ms:=50.0", "-p", "expert_timeout_ms:=150.0",
-                                       "-p", "fallback:=zero"])
-    nov = start_novice(tmp_path)
     sim = ScriptedSim()
+    arb, nov = start_nodes(sim, tmp_path, ros=["-p", "novice_timeout_ms:=50.0", "-p", "expert_timeout_ms:=150.0",
+                                               "-p", "fallback:=zero"])
     expected = []
     try:
-        sim.wait_for_arbiter()
         # Episode 0 trains a model.
         for k in range(STEPS):
             sim.step(0, k)
@@ -260,10 +288,10 @@ def test_faults_every_step_gets_one_valid_command(ros, tmp_path: Path) -> None:
 
 def test_kill9_and_resume_loses_no_acknowledged_query(ros, tmp_path: Path) -> None:
     bag = tmp_path / "bag"
-    arb = start_arbiter(tmp_path, "--record-dir", str(bag), name="arbiter1")
     sim = ScriptedSim()
+    arb, _ = start_nodes(sim, tmp_path, "--record-dir", str(bag), name="arbiter1", novice=False,
+                         before_retry=lambda: shutil.rmtree(bag, ignore_errors=True))
     try:
-        sim.wait_for_arbiter()
         for e in range(2):
             for k in range(STEPS):
                 sim.step(e, k)
@@ -276,8 +304,10 @@ def test_kill9_and_resume_loses_no_acknowledged_query(ros, tmp_path: Path) -> No
         # The file has no footer now; the resumed arbiter reads what was synced.
         arb2 = start_arbiter(tmp_path, "--resume", str(bag), name="arbiter2")
         sim.status = None
-        sim.spin_until(lambda: sim.status is not None and sim.status.model_version > 0, 60.0)
-        assert sim.status is not None
+        # The killed arbiter's endpoints stay in the graph until its lease runs out, so the
+        # graph cannot tell the new one is up; its latched status with a model can.
+        sim.spin_until(lambda: sim.status is not None and sim.status.model_version > 0, 90.0)
+        assert sim.status is not None, "the resumed arbiter never published its status\n" + arb2.text()[-3000:]
         assert sim.status.dataset_size == acked
         assert sim.status.queries_total == acked
         assert "resumed %d queries" % acked in arb2.text()
@@ -297,10 +327,9 @@ def test_kill9_and_resume_loses_no_acknowledged_query(ros, tmp_path: Path) -> No
 def test_unwritable_recording_dir_arbitration_goes_on(ros, tmp_path: Path) -> None:
     blocker = tmp_path / "a_file"
     blocker.write_text("not a directory")
-    arb = start_arbiter(tmp_path, "--record-dir", str(blocker / "bag"))
     sim = ScriptedSim()
+    arb, _ = start_nodes(sim, tmp_path, "--record-dir", str(blocker / "bag"), novice=False)
     try:
-        sim.wait_for_arbiter()
         for k in range(10):
             sim.step(0, k)
         assert_one_valid_command_per_step(sim, [(0, k) for k in range(10)])
@@ -311,3 +340,46 @@ def test_unwritable_recording_dir_arbitration_goes_on(ros, tmp_path: Path) -> No
     finally:
         sim.destroy_node()
         assert arb.stop() == 0
+
+
+def diag_values(sim: ScriptedSim) -> dict:
+    arb = sim.diagnostics[-1].status[0]
+    return {kv.key: kv.value for kv in arb.values}
+
+
+def test_calibrated_k_mode_gates_with_the_conformal_k(ros, tmp_path: Path) -> None:
+    """k_mode:=calibrated: after a retrain with enough held-out queries the gate's k is the
+    split-conformal one the diagnostics report, every decision's ucb is mu + k sigma with it,
+    and the episode log line shows it."""
+    sim = ScriptedSim()
+    arb, nov = start_nodes(sim, tmp_path, ros=["-p", "k_mode:=calibrated", "-p", "target_miss_rate:=0.1",
+                                               "-p", "calibration_fraction:=0.25"])
+    try:
+        for e in range(3):
+            sim.episode_event(EpisodeEvent.START, e)
+            for k in range(STEPS):
+                sim.step(e, k)
+            sim.end_episode_and_wait(e, STEPS)
+            if e == 1:
+                # Model 2 was trained on the fitting part of ~80 queries; ~20 held out >= 9.
+                sim.diagnostics.clear()
+                assert sim.spin_until(
+                    lambda: sim.diagnostics and diag_values(sim)["k_source"].startswith("calibrated for model 2"),
+                    10.0), (diag_values(sim) if sim.diagnostics else None, arb.text()[-2000:])
+                vals = diag_values(sim)
+                assert vals["k_mode"] == "calibrated"
+                k_cal = float(vals["k"])
+                assert k_cal >= 0.0 and k_cal != K
+        gated = [sim.decisions[(2, k)] for k in range(STEPS)]
+        assert all(d.model_version == 2 for d in gated)
+        evaluated = [d for d in gated if math.isfinite(d.mu) and math.isfinite(d.sigma)]
+        assert evaluated, "no decision of episode 2 evaluated the predictor"
+        for d in evaluated:
+            assert math.isclose(d.ucb, d.mu + k_cal * d.sigma, rel_tol=1e-12, abs_tol=1e-12), (d, k_cal)
+            if d.source == Decision.SOURCE_NOVICE:
+                assert d.ucb <= d.tau
+    finally:
+        sim.destroy_node()
+        assert arb.stop() == 0, arb.text()[-3000:]
+        nov.stop()
+    assert f"model v2  k {k_cal:.3f}" in arb.text()
