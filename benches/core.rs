@@ -1,12 +1,16 @@
-//! Benchmarks of the learning core at the paper's sizes.
+//! Benchmarks of the learning core at the paper's Reacher sizes (criterion), on the synthetic
+//! Reacher-like task of `benches/peers/reacher_task.rs` (the NumPy peer reads the same samples
+//! from the CSV that `benches/core_gp.rs` writes).
 //!
 //! - `decision/bagger_reacher`: one BAgger decision, 11-d observation, psi 2x16, M = 32.
+//! - `novice/act`: one novice action (2x16 policy, clipped).
 //! - `retrain/{1000,5000,25000}`: one retrain (novice 2x16 + psi 2x16), 20 epochs each, no
-//!   early stopping, batch 64 (the peers in benches/peers/ run the same epochs).
-//! - `gp/*`: exact GP fit (hyperparameter search) and predict, the exact posterior at fixed
-//!   hyperparameters, and the sparse GP (512 inducing points) fit and predict.
-//!   The exact GP at 25k is not run: its 25k x 25k covariance alone is 5 GB and each
-//!   likelihood evaluation O(n^3).
+//!   early stopping, batch 64 (the NumPy peer runs the same epochs).
+//!
+//! The GP benchmarks (seconds per fit, with held-out coverage) are in `benches/core_gp.rs`.
+
+#[path = "peers/reacher_task.rs"]
+mod reacher_task;
 
 use std::hint::black_box;
 
@@ -14,22 +18,15 @@ use bagger::core::gate::{BaggerGate, Gate, StepInput};
 use bagger::core::learner::{Learner, LearnerConfig};
 use bagger::core::nn::TrainConfig;
 use bagger::core::policy::PolicyConfig;
-use bagger::core::predictor::{
-    ErrorPredictor, ExactGp, GpConfig, McDropoutConfig, PredictorConfig, RbfHyper, SparseGp,
-};
-use bagger::core::{rng, Dataset};
+use bagger::core::predictor::{McDropoutConfig, PredictorConfig};
+use bagger::core::Dataset;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
-use nalgebra::DMatrix;
 
-const OBS: usize = 11;
-
-fn reacher_data(n: usize, seed: u64) -> Dataset {
-    let mut r = rng::rng_from_key(seed);
-    let mut d = Dataset::new(OBS, 2);
-    for _ in 0..n {
-        let s: Vec<f64> = (0..OBS).map(|_| rng::normal(&mut r)).collect();
-        let a = [(s[0] + 0.5 * s[1] * s[2]).tanh(), (s[3] - s[4]).sin() * 0.8];
-        d.push(&s, &a).unwrap();
+fn reacher_data(n: usize) -> Dataset {
+    let (x, a, _) = reacher_task::generate(n, 5);
+    let mut d = Dataset::new(reacher_task::OBS, reacher_task::ACT);
+    for j in 0..n {
+        d.push(x.column(j).as_slice(), a.column(j).as_slice()).unwrap();
     }
     d
 }
@@ -64,7 +61,7 @@ fn learner(epochs: usize) -> Learner {
 }
 
 fn bench_decision(c: &mut Criterion) {
-    let d = reacher_data(1000, 1);
+    let d = reacher_data(1000);
     let (model, _) = learner(20).train(&d, 1, 1).unwrap();
     let gate = BaggerGate {
         tau: 0.15,
@@ -87,13 +84,16 @@ fn bench_decision(c: &mut Criterion) {
             black_box(gate.decide(Some(&model), &inp))
         })
     });
+    c.bench_function("novice/act", |b| {
+        b.iter(|| black_box(model.novice.act(black_box(&s))))
+    });
 }
 
 fn bench_retrain(c: &mut Criterion) {
     let mut g = c.benchmark_group("retrain");
     g.sample_size(10);
     for n in [1000usize, 5000, 25000] {
-        let d = reacher_data(n, 2);
+        let d = reacher_data(n);
         let l = learner(20);
         g.bench_with_input(BenchmarkId::from_parameter(n), &d, |b, d| {
             b.iter(|| black_box(l.train(d, 1, 1).unwrap()))
@@ -102,58 +102,5 @@ fn bench_retrain(c: &mut Criterion) {
     g.finish();
 }
 
-fn gp_data(n: usize, seed: u64) -> (DMatrix<f64>, Vec<f64>) {
-    let d = reacher_data(n, seed);
-    let x = d.states_matrix();
-    let mut r = rng::rng_from_key(seed + 1);
-    let y = (0..n)
-        .map(|j| {
-            let c = x.column(j);
-            0.3 + 0.2 * (2.0 * c[0]).sin() + 0.1 * c[1] * c[2] + 0.05 * rng::normal(&mut r)
-        })
-        .collect();
-    (x, y)
-}
-
-fn bench_gp(c: &mut Criterion) {
-    let mut g = c.benchmark_group("gp");
-    g.sample_size(10);
-    let cfg = GpConfig {
-        restarts: 0,
-        ..GpConfig::default()
-    };
-    let (xq, _) = gp_data(200, 99);
-    let (x1, y1) = gp_data(1000, 5);
-    g.bench_function("exact_fit/1000", |b| {
-        b.iter(|| black_box(ExactGp::fit(&cfg, &x1, &y1, 0).unwrap()))
-    });
-    let hyper = RbfHyper {
-        length_scales: vec![2.0; OBS],
-        amplitude: 1.0,
-        noise: 0.1,
-    };
-    for n in [1000usize, 5000] {
-        let (x, y) = gp_data(n, 5);
-        g.bench_function(format!("exact_posterior_fixed_hyper/{n}"), |b| {
-            b.iter(|| black_box(ExactGp::fit_fixed(&cfg, &x, &y, hyper.clone()).unwrap()))
-        });
-        let gp = ExactGp::fit_fixed(&cfg, &x, &y, hyper.clone()).unwrap();
-        g.bench_function(format!("exact_predict_200/{n}"), |b| {
-            b.iter(|| black_box(gp.predict_batch(&xq, 0)))
-        });
-    }
-    for n in [1000usize, 5000, 25000] {
-        let (x, y) = gp_data(n, 5);
-        g.bench_function(format!("sparse_fit/{n}"), |b| {
-            b.iter(|| black_box(SparseGp::fit(&cfg, &x, &y, 0).unwrap()))
-        });
-        let gp = SparseGp::fit(&cfg, &x, &y, 0).unwrap();
-        g.bench_function(format!("sparse_predict_200/{n}"), |b| {
-            b.iter(|| black_box(gp.predict_batch(&xq, 0)))
-        });
-    }
-    g.finish();
-}
-
-criterion_group!(benches, bench_decision, bench_retrain, bench_gp);
+criterion_group!(benches, bench_decision, bench_retrain);
 criterion_main!(benches);

@@ -1,6 +1,7 @@
 //! A model file written by the library loads in Python with safetensors + numpy, and numpy
 //! recomputes the same novice actions and psi outputs. Needs the project venv (`.venv`, or
-//! `$BAGGER_PYTHON`) with numpy and safetensors; without it the test says so and passes.
+//! `$BAGGER_PYTHON`) with numpy and safetensors; without it the test says so and passes,
+//! except under CI (`CI=true`), where it fails.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -11,25 +12,36 @@ use bagger::core::policy::PolicyConfig;
 use bagger::core::predictor::Predictor;
 use bagger::core::{rng, Dataset};
 
+/// The project venv's python (`$CARGO_MANIFEST_DIR/.venv/bin/python`, made by
+/// launch_scripts/setup.sh, or `$BAGGER_PYTHON`) if it has numpy, safetensors. Under CI (`CI=true`) a
+/// missing interpreter or module fails the test instead of skipping it.
 fn python() -> Option<PathBuf> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let py = std::env::var_os("BAGGER_PYTHON")
         .map(PathBuf::from)
         .unwrap_or(root.join(".venv/bin/python"));
-    let ok = Command::new(&py)
-        .args(["-c", "import numpy, safetensors"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    ok.then_some(py)
+    let out = Command::new(&py).args(["-c", "import numpy, safetensors"]).output();
+    let ok = out.as_ref().map(|o| o.status.success()).unwrap_or(false);
+    if !ok {
+        let why = match &out {
+            Ok(o) => String::from_utf8_lossy(&o.stderr).into_owned(),
+            Err(e) => e.to_string(),
+        };
+        let ci = std::env::var("CI").map(|v| v == "true" || v == "1").unwrap_or(false);
+        assert!(
+            !ci,
+            "CI=true but {} cannot import numpy, safetensors: {why} (run launch_scripts/setup.sh)",
+            py.display()
+        );
+        eprintln!("SKIPPED core_python: {} cannot import numpy, safetensors: {why}", py.display());
+        return None;
+    }
+    Some(py)
 }
 
 #[test]
 fn model_file_loads_in_python_with_safetensors_and_numpy() {
     let Some(py) = python() else {
-        eprintln!(
-            "SKIPPED core_python: no python with numpy + safetensors (.venv or $BAGGER_PYTHON)"
-        );
         return;
     };
     let mut d = Dataset::new(3, 2);
@@ -68,7 +80,7 @@ fn model_file_loads_in_python_with_safetensors_and_numpy() {
     let exp_path = dir.path().join("expected.json");
     std::fs::write(&exp_path, expected.to_string()).unwrap();
     let script =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/python/test_core_model_load.py");
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_core_model_load.py");
     let out = Command::new(py)
         .arg(script)
         .arg(&path)

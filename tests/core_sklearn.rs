@@ -1,7 +1,8 @@
 //! The exact GP against scikit-learn's GaussianProcessRegressor (RBF + WhiteKernel,
 //! normalize_y=True), live: benches/peers/gp_reference.py fits sklearn on data it makes, and
 //! the same data go through `ExactGp`. Needs the project venv (`.venv`, or `$BAGGER_PYTHON`)
-//! with numpy and scikit-learn; without it the test says so and passes.
+//! with numpy and scikit-learn; without it the test says so and passes,
+//! except under CI (`CI=true`), where it fails.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -10,17 +11,31 @@ use bagger::core::predictor::{ErrorPredictor, ExactGp, GpConfig, RbfHyper};
 use nalgebra::DMatrix;
 use serde_json::Value;
 
+/// The project venv's python (`$CARGO_MANIFEST_DIR/.venv/bin/python`, made by
+/// launch_scripts/setup.sh, or `$BAGGER_PYTHON`) if it has numpy, sklearn. Under CI (`CI=true`) a
+/// missing interpreter or module fails the test instead of skipping it.
 fn python() -> Option<PathBuf> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let py = std::env::var_os("BAGGER_PYTHON")
         .map(PathBuf::from)
         .unwrap_or(root.join(".venv/bin/python"));
-    let ok = Command::new(&py)
-        .args(["-c", "import numpy, sklearn"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    ok.then_some(py)
+    let out = Command::new(&py).args(["-c", "import numpy, sklearn"]).output();
+    let ok = out.as_ref().map(|o| o.status.success()).unwrap_or(false);
+    if !ok {
+        let why = match &out {
+            Ok(o) => String::from_utf8_lossy(&o.stderr).into_owned(),
+            Err(e) => e.to_string(),
+        };
+        let ci = std::env::var("CI").map(|v| v == "true" || v == "1").unwrap_or(false);
+        assert!(
+            !ci,
+            "CI=true but {} cannot import numpy, sklearn: {why} (run launch_scripts/setup.sh)",
+            py.display()
+        );
+        eprintln!("SKIPPED core_sklearn: {} cannot import numpy, sklearn: {why}", py.display());
+        return None;
+    }
+    Some(py)
 }
 
 fn matrix(v: &Value) -> DMatrix<f64> {
@@ -39,9 +54,6 @@ fn rel(a: f64, b: f64) -> f64 {
 
 fn compare(amplitude: bool, d: usize, n: usize, seed: u64) {
     let Some(py) = python() else {
-        eprintln!(
-            "SKIPPED core_sklearn: no python with numpy + scikit-learn (.venv or $BAGGER_PYTHON)"
-        );
         return;
     };
     let dir = tempfile::tempdir().unwrap();

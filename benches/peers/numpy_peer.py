@@ -9,6 +9,7 @@
 Prints one JSON object per line: {"bench": ..., "impl": ..., "seconds": ...}.
 """
 import json
+import os
 import sys
 import time
 
@@ -17,11 +18,19 @@ import numpy as np
 OBS, ACT, H, M, P = 11, 2, 16, 32, 0.2
 
 
-def data(n, seed):
-    r = np.random.default_rng(seed)
-    x = r.standard_normal((n, OBS))
-    a = np.stack([np.tanh(x[:, 0] + 0.5 * x[:, 1] * x[:, 2]), np.sin(x[:, 3] - x[:, 4]) * 0.8], 1)
-    return x, a
+_TRAIN = None
+
+
+def data(n):
+    """The first n samples of the benchmark data benches/core_gp.rs wrote (same samples as the
+    Rust side): 11 observation columns, 2 expert-action columns."""
+    global _TRAIN
+    if _TRAIN is None:
+        d = os.environ.get("CORE_PEERS_DIR", "target/core-peers")
+        _TRAIN = np.loadtxt(os.path.join(d, "train.csv"), delimiter=",")
+    if _TRAIN.shape[0] < n:
+        raise SystemExit(f"train.csv has {_TRAIN.shape[0]} rows, need {n}")
+    return _TRAIN[:n, :OBS].copy(), _TRAIN[:n, OBS : OBS + ACT].copy()
 
 
 def init(sizes, r):
@@ -136,7 +145,7 @@ def torch_peers(out):
                 opt.step()
 
     for n in (1000, 5000, 25000):
-        xn, an = data(n, 2)
+        xn, an = data(n)
         x = torch.tensor((xn - xn.mean(0)) / xn.std(0))
         a = torch.tensor((an - an.mean(0)) / an.std(0))
         t0 = time.perf_counter()
@@ -153,7 +162,7 @@ def main():
         print(json.dumps(d), flush=True)
 
     rng = np.random.default_rng(0)
-    x, a = data(1000, 1)
+    x, a = data(1000)
     params = init([OBS, H, H, 1], rng)
     xm, xs = x.mean(0), x.std(0)
     s = x[5]
@@ -165,7 +174,7 @@ def main():
     out({"bench": "decision", "impl": "numpy", "seconds": float(np.median(times)) * 1e-9})
     sizes = [int(v) for v in sys.argv[1:]] or [1000, 5000, 25000]
     for n in sizes:
-        xn, an = data(n, 2)
+        xn, an = data(n)
         t0 = time.perf_counter()
         retrain_numpy(xn, an, 20, rng)
         out({"bench": f"retrain/{n}", "impl": "numpy", "seconds": time.perf_counter() - t0})

@@ -43,6 +43,11 @@ pub struct GpConfig {
     /// Random restarts of the hyperparameter search (besides the initial values).
     pub restarts: usize,
     pub max_iter: usize,
+    /// Stop when an iteration lowers -lml by less than this, relatively (scipy's L-BFGS-B
+    /// `factr = 1e7` that sklearn uses, times machine epsilon: 2.2e-9).
+    pub ftol: f64,
+    /// Stop when the largest projected-gradient component is below this (scipy's `pgtol`).
+    pub gtol: f64,
     /// Standardise inputs before the kernel (sklearn does not; length scales are then in
     /// standardised units).
     pub normalize_x: bool,
@@ -65,6 +70,8 @@ impl Default for GpConfig {
             hyper_subset: 500,
             restarts: 2,
             max_iter: 200,
+            ftol: 1e7 * f64::EPSILON,
+            gtol: 1e-5,
             normalize_x: true,
             fit_amplitude: false,
             length_scale_init: 1.0,
@@ -85,6 +92,8 @@ impl GpConfig {
             && self.amplitude_init > 0.0
             && self.alpha >= 0.0
             && self.inducing > 0
+            && self.ftol >= 0.0
+            && self.gtol >= 0.0
             && self.hyper_subset > 1;
         if ok {
             Ok(())
@@ -335,6 +344,7 @@ fn minimize_box(
     lo: f64,
     hi: f64,
     max_iter: usize,
+    (ftol, gtol): (f64, f64),
 ) -> Option<(Vec<f64>, f64)> {
     const MEM: usize = 10;
     let n = x0.len();
@@ -350,7 +360,7 @@ fn minimize_box(
             .collect();
         let q0: Vec<f64> = (0..n).map(|i| if free[i] { g[i] } else { 0.0 }).collect();
         let pg = q0.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        if pg < 1e-7 {
+        if pg < gtol {
             break;
         }
         // two-loop recursion
@@ -415,7 +425,7 @@ fn minimize_box(
         x = xn;
         fx = fnew;
         g = gnew;
-        if rel < 1e-13 && it > 0 {
+        if rel < ftol && it > 0 {
             break;
         }
     }
@@ -475,6 +485,7 @@ fn fit_hyper(
             lo,
             hi,
             cfg.max_iter,
+            (cfg.ftol, cfg.gtol),
         );
         if let Some((th, f)) = res {
             if best.as_ref().is_none_or(|b| f < b.1) {
@@ -876,21 +887,26 @@ impl SparseGp {
                 ));
             }
         };
-        // V = Luu^-1 Kuf (m x n, O(n m^2) as blocked gemm), B = I + V V^T / s2
-        let mut v = kuf;
-        linalg::solve_lower_in_place(&luu, 0, &mut v);
-        let b = &v * &p.yn; // Luu^-1 Kuf y
-        let mut bm = linalg::syrk_lower(&v);
-        drop(v);
+        // P = Kuf Kfu (O(n m^2), lower-blocked gemm), B = I + Luu^-1 P Luu^-T / s2 (O(m^3))
+        let b = &kuf * &p.yn;
+        let pm = linalg::syrk_lower(&kuf);
+        drop(kuf);
+        let mut t = pm;
+        linalg::solve_lower_in_place(&luu, 0, &mut t); // Luu^-1 P
+        let mut bm = t.transpose();
+        linalg::solve_lower_in_place(&luu, 0, &mut bm); // Luu^-1 (Luu^-1 P)^T
+        bm = (&bm + bm.transpose()) * 0.5;
         bm /= s2;
         for i in 0..m {
             bm[(i, i)] += 1.0;
         }
+        let mut b = b.as_slice().to_vec();
+        forward_subst(&luu, &mut b);
         let mut lb = bm;
         if !linalg::cholesky_in_place(&mut lb) {
             return Err(PredictorError::Linalg("B not positive definite".into()));
         }
-        let mut c = b.as_slice().to_vec();
+        let mut c = b;
         forward_subst(&lb, &mut c);
         let c = DVector::from_vec(c) / s2;
         Ok(SparseGp {

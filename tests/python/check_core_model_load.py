@@ -2,12 +2,11 @@
 """Loads a bagger model file with safetensors + numpy and recomputes the novice and the MC-dropout
 net's deterministic output in numpy.
 
-Run by tests/core_python.rs as `python test_core_model_load.py MODEL EXPECTED_JSON`; exits
-non-zero on any mismatch. Also a pytest module: test_model_file() runs it on the files named by
-$BAGGER_MODEL_FILE / $BAGGER_MODEL_EXPECTED when those are set.
+A helper script, not a pytest module: tests/core_python.rs writes a model file and the values
+the Rust library computes from it, then runs `python check_core_model_load.py MODEL EXPECTED_JSON`;
+any mismatch raises (non-zero exit), which fails that Rust test.
 """
 import json
-import os
 import sys
 
 import numpy as np
@@ -48,15 +47,6 @@ def check(model_path, expected_path):
         assert np.allclose(got, m, rtol=1e-12, atol=1e-12), (got, m)
     assert t["psi.calibration"].shape == (2,)
     print(f"ok: {len(t)} tensors, novice and psi agree on {len(exp['states'])} states")
-
-
-def test_model_file():
-    import pytest
-
-    m, e = os.environ.get("BAGGER_MODEL_FILE"), os.environ.get("BAGGER_MODEL_EXPECTED")
-    if not (m and e):
-        pytest.skip("set BAGGER_MODEL_FILE and BAGGER_MODEL_EXPECTED (tests/core_python.rs does)")
-    check(m, e)
 
 
 if __name__ == "__main__":
