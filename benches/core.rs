@@ -26,7 +26,8 @@ fn reacher_data(n: usize) -> Dataset {
     let (x, a, _) = reacher_task::generate(n, 5);
     let mut d = Dataset::new(reacher_task::OBS, reacher_task::ACT);
     for j in 0..n {
-        d.push(x.column(j).as_slice(), a.column(j).as_slice()).unwrap();
+        d.push(x.column(j).as_slice(), a.column(j).as_slice())
+            .unwrap();
     }
     d
 }

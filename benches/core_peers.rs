@@ -146,10 +146,24 @@ fn main() -> std::io::Result<()> {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(1);
-    let nmax = exact.iter().chain(&sparse).copied().max().unwrap_or(1000).max(25_000);
+    let nmax = exact
+        .iter()
+        .chain(&sparse)
+        .copied()
+        .max()
+        .unwrap_or(1000)
+        .max(25_000);
     let (x, a, e) = reacher_task::generate(nmax, 5);
     let (xt, _, et) = reacher_task::generate(1000, 77);
-    reacher_task::write_csv(&dir.join("train.csv"), &x, &[a.row(0).clone_owned().as_slice(), a.row(1).clone_owned().as_slice(), &e])?;
+    reacher_task::write_csv(
+        &dir.join("train.csv"),
+        &x,
+        &[
+            a.row(0).clone_owned().as_slice(),
+            a.row(1).clone_owned().as_slice(),
+            &e,
+        ],
+    )?;
     reacher_task::write_csv(&dir.join("test.csv"), &xt, &[&et])?;
     decision(&x, &a);
     let cfg = GpConfig {

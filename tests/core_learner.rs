@@ -10,7 +10,7 @@ use bagger::core::learner::{Learner, LearnerConfig};
 use bagger::core::model::Model;
 use bagger::core::nn::TrainConfig;
 use bagger::core::policy::PolicyConfig;
-use bagger::core::predictor::{McDropoutConfig, PredictorConfig};
+use bagger::core::predictor::{Calibration, McDropoutConfig, PredictorConfig};
 use bagger::core::rng;
 use bagger::core::safety::SafetyConfig;
 use bagger::core::Dataset;
@@ -104,7 +104,11 @@ fn run_episode(
 }
 
 fn learner() -> Learner {
-    let mut mc = McDropoutConfig::default();
+    // the paper's psi: the raw MC-dropout spread, no held-out sigma calibration
+    let mut mc = McDropoutConfig {
+        calibration: Calibration::None,
+        ..McDropoutConfig::default()
+    };
     mc.train.epochs = 80;
     mc.train.patience = 15;
     Learner::new(LearnerConfig {

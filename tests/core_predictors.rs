@@ -3,8 +3,8 @@
 //! MC-dropout estimates are reproducible from their key.
 
 use bagger::core::predictor::{
-    Calibration, Ensemble, EnsembleConfig, ErrorPredictor, ExactGp, GpConfig, InducingInit, McDropout,
-    McDropoutConfig, SparseGp,
+    Calibration, Ensemble, EnsembleConfig, ErrorPredictor, ExactGp, GpConfig, InducingInit,
+    McDropout, McDropoutConfig, SparseGp,
 };
 use bagger::core::rng;
 use nalgebra::DMatrix;
@@ -285,7 +285,10 @@ fn mc_dropout_fast_path_equals_generic_forward_with_same_masks() {
             assert!((e.sigma - var.sqrt()).abs() <= 1e-9 * var.sqrt().max(1e-3));
         }
         let rate = kept as f64 / total as f64;
-        assert!((rate - 0.8).abs() < 0.06, "keep rate {rate} ({kept}/{total})");
+        assert!(
+            (rate - 0.8).abs() < 0.06,
+            "keep rate {rate} ({kept}/{total})"
+        );
     }
 }
 

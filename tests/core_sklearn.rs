@@ -19,20 +19,27 @@ fn python() -> Option<PathBuf> {
     let py = std::env::var_os("BAGGER_PYTHON")
         .map(PathBuf::from)
         .unwrap_or(root.join(".venv/bin/python"));
-    let out = Command::new(&py).args(["-c", "import numpy, sklearn"]).output();
+    let out = Command::new(&py)
+        .args(["-c", "import numpy, sklearn"])
+        .output();
     let ok = out.as_ref().map(|o| o.status.success()).unwrap_or(false);
     if !ok {
         let why = match &out {
             Ok(o) => String::from_utf8_lossy(&o.stderr).into_owned(),
             Err(e) => e.to_string(),
         };
-        let ci = std::env::var("CI").map(|v| v == "true" || v == "1").unwrap_or(false);
+        let ci = std::env::var("CI")
+            .map(|v| v == "true" || v == "1")
+            .unwrap_or(false);
         assert!(
             !ci,
             "CI=true but {} cannot import numpy, sklearn: {why} (run launch_scripts/setup.sh)",
             py.display()
         );
-        eprintln!("SKIPPED core_sklearn: {} cannot import numpy, sklearn: {why}", py.display());
+        eprintln!(
+            "SKIPPED core_sklearn: {} cannot import numpy, sklearn: {why}",
+            py.display()
+        );
         return None;
     }
     Some(py)

@@ -71,7 +71,11 @@ pub fn generate(n: usize, seed: u64) -> (DMatrix<f64>, DMatrix<f64>, Vec<f64>) {
 
 /// Writes `x` (columns are samples) and the extra columns as CSV rows: 11 observation values,
 /// then `extra` rows' values.
-pub fn write_csv(path: &std::path::Path, x: &DMatrix<f64>, extra: &[&[f64]]) -> std::io::Result<()> {
+pub fn write_csv(
+    path: &std::path::Path,
+    x: &DMatrix<f64>,
+    extra: &[&[f64]],
+) -> std::io::Result<()> {
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
     for j in 0..x.ncols() {
         let mut first = true;

@@ -11,11 +11,16 @@
 //! marginal likelihood, with analytic gradients, by a box-constrained L-BFGS in log space
 //! (bounds as sklearn's, 1e-5..1e5), from the initial values and from `restarts` random starts.
 //!
-//! [`SparseGp`]: m inducing points Z (a seeded random subset of the data, or all of it when
-//! n <= m) and the collapsed variational (Titsias) / DTC predictive, computed in O(n m^2);
-//! its hyperparameters are those of an exact GP fitted on a random subset of `hyper_subset`
-//! points (all of them when n is no larger). With Z = X and the subset = all data it equals
-//! the exact GP.
+//! Linear algebra: blocked Cholesky and triangular solves ([`crate::core::linalg`]); the
+//! gradient's `K^-1` is built once per evaluation from the factor (lower triangle only).
+//! The search stops as scipy's L-BFGS-B does for sklearn (`ftol`, `gtol`).
+//!
+//! [`SparseGp`]: m inducing points Z (k-means++ seeding in the length-scaled input space, or a
+//! seeded random subset; all of the data when n <= m) and the collapsed variational (Titsias) /
+//! DTC predictive, computed in O(n m^2) (one blocked `Kuf Kfu` product) plus O(m^3); its
+//! hyperparameters are those of an exact GP fitted on a random subset of `hyper_subset` points
+//! (default 500; all of them when n is no larger). With Z = X and the subset = all data it
+//! equals the exact GP. [`GpConfig::exact_max`] is the switch point exact -> sparse.
 
 use std::cell::RefCell;
 
@@ -246,7 +251,7 @@ fn kmeans_pp(x: &DMatrix<f64>, k: usize, seed: u64) -> Vec<usize> {
             }
             total += *dj;
         }
-        if !(total > 0.0) {
+        if total.is_nan() || total <= 0.0 {
             // every remaining point duplicates a chosen one: fill uniformly
             next = (0..n).find(|j| !taken[*j]).unwrap_or(0);
             continue;
@@ -762,8 +767,8 @@ impl ErrorPredictor for ExactGp {
         linalg::solve_lower_in_place(&self.l, 0, &mut v);
         (0..q.ncols())
             .map(|j| {
-                let var = (self.hyper.amplitude + self.hyper.noise - v.column(j).norm_squared())
-                    .max(0.0);
+                let var =
+                    (self.hyper.amplitude + self.hyper.noise - v.column(j).norm_squared()).max(0.0);
                 ErrorEstimate {
                     mu: mean[j] * self.y_std + self.y_mean,
                     sigma: var.sqrt() * self.y_std,
@@ -1089,8 +1094,7 @@ impl ErrorPredictor for SparseGp {
         let mean = v2.tr_mul(&self.c);
         (0..q.ncols())
             .map(|j| {
-                let var = (self.hyper.amplitude + self.hyper.noise
-                    - v1.column(j).norm_squared()
+                let var = (self.hyper.amplitude + self.hyper.noise - v1.column(j).norm_squared()
                     + v2.column(j).norm_squared())
                 .max(0.0);
                 ErrorEstimate {

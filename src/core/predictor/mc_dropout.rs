@@ -203,7 +203,11 @@ fn fast_forward(f: &FastNet, xs: &[f64], key: u64, out: &mut [f64], buf: &mut [f
         for (wv, xv) in row.iter().zip(xs) {
             z += wv * xv;
         }
-        let v = if last == 0 { z } else { z.max(0.0) * f.inv_keep };
+        let v = if last == 0 {
+            z
+        } else {
+            z.max(0.0) * f.inv_keep
+        };
         let dst = &mut cur[o * mp..(o + 1) * mp];
         dst.iter_mut().for_each(|d| *d = v);
         if last > 0 && f.dropout {
