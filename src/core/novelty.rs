@@ -130,9 +130,13 @@ impl NoveltyPrior {
             for i in 0..n {
                 let zi = z(i);
                 let r2 = radius * radius;
-                let covered = centers
-                    .chunks_exact(d)
-                    .any(|c| c.iter().zip(&zi).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() <= r2);
+                let covered = centers.chunks_exact(d).any(|c| {
+                    c.iter()
+                        .zip(&zi)
+                        .map(|(a, b)| (a - b) * (a - b))
+                        .sum::<f64>()
+                        <= r2
+                });
                 if !covered {
                     if centers.len() / d == cfg.max_centers {
                         overflow = true;
@@ -172,7 +176,11 @@ impl NoveltyPrior {
         let mut z = [0.0f64; 64];
         let zs: Vec<f64>;
         let z: &[f64] = if self.dim <= z.len() {
-            for ((o, x), (m, s)) in z.iter_mut().zip(state).zip(self.mean.iter().zip(&self.inv_scale)) {
+            for ((o, x), (m, s)) in z
+                .iter_mut()
+                .zip(state)
+                .zip(self.mean.iter().zip(&self.inv_scale))
+            {
                 *o = (x - m) * s;
             }
             &z[..self.dim]
@@ -224,7 +232,10 @@ impl NoveltyPrior {
         let inv_scale = r.vec(&format!("{prefix}.inv_scale"), dim)?;
         let (shape, centers) = r.get(&format!("{prefix}.centers"))?;
         let params = r.vec(&format!("{prefix}.params"), 2)?;
-        let bad = |why: &str| TensorError::Bad { name: format!("{prefix}.*"), why: why.to_string() };
+        let bad = |why: &str| TensorError::Bad {
+            name: format!("{prefix}.*"),
+            why: why.to_string(),
+        };
         if shape.len() != 2 || shape[1] != dim || shape[0] == 0 {
             return Err(bad("centres must be a non-empty [n, dim] matrix"));
         }
@@ -232,7 +243,12 @@ impl NoveltyPrior {
         if !(std.is_finite() && std >= 0.0 && length.is_finite() && length > 0.0) {
             return Err(bad("std must be >= 0 and length > 0"));
         }
-        if mean.iter().chain(&inv_scale).chain(&centers).any(|v| !v.is_finite()) {
+        if mean
+            .iter()
+            .chain(&inv_scale)
+            .chain(&centers)
+            .any(|v| !v.is_finite())
+        {
             return Err(bad("non-finite value"));
         }
         Ok(NoveltyPrior {
@@ -261,14 +277,27 @@ mod tests {
 
     #[test]
     fn off_by_default_and_checked() {
-        assert!(NoveltyPrior::fit(&data(), &NoveltyConfig::default()).unwrap().is_none());
-        let bad = NoveltyConfig { length: 0.0, std: 1.0, ..Default::default() };
-        assert_eq!(NoveltyPrior::fit(&data(), &bad).unwrap_err(), NoveltyError::Length(0.0));
+        assert!(NoveltyPrior::fit(&data(), &NoveltyConfig::default())
+            .unwrap()
+            .is_none());
+        let bad = NoveltyConfig {
+            length: 0.0,
+            std: 1.0,
+            ..Default::default()
+        };
+        assert_eq!(
+            NoveltyPrior::fit(&data(), &bad).unwrap_err(),
+            NoveltyError::Length(0.0)
+        );
     }
 
     #[test]
     fn small_on_data_large_far_away_and_sigma_grows() {
-        let cfg = NoveltyConfig { std: 0.1, length: 0.5, max_centers: 512 };
+        let cfg = NoveltyConfig {
+            std: 0.1,
+            length: 0.5,
+            max_centers: 512,
+        };
         let p = NoveltyPrior::fit(&data(), &cfg).unwrap().unwrap();
         // Every state of D is within length/2 of a centre: novelty <= 1 - exp(-1/8).
         let d = data();
@@ -276,7 +305,10 @@ mod tests {
             assert!(p.novelty(d.state(i)) <= 1.0 - (-0.125f64).exp() + 1e-12);
         }
         assert!(p.novelty(&[5.0, -5.0]) > 0.999);
-        let est = ErrorEstimate { mu: 0.01, sigma: 0.01 };
+        let est = ErrorEstimate {
+            mu: 0.01,
+            sigma: 0.01,
+        };
         let near = p.inflate(est, &[0.5, 1.0]);
         let far = p.inflate(est, &[5.0, -5.0]);
         assert!(near.sigma < 0.02 + 1e-3, "{near:?}");
@@ -287,14 +319,22 @@ mod tests {
 
     #[test]
     fn centres_are_capped() {
-        let cfg = NoveltyConfig { std: 0.1, length: 0.01, max_centers: 16 };
+        let cfg = NoveltyConfig {
+            std: 0.1,
+            length: 0.01,
+            max_centers: 16,
+        };
         let p = NoveltyPrior::fit(&data(), &cfg).unwrap().unwrap();
         assert!(p.centers() <= 16 && p.centers() > 0);
     }
 
     #[test]
     fn file_round_trip() {
-        let cfg = NoveltyConfig { std: 0.2, length: 0.7, max_centers: 64 };
+        let cfg = NoveltyConfig {
+            std: 0.2,
+            length: 0.7,
+            max_centers: 64,
+        };
         let p = NoveltyPrior::fit(&data(), &cfg).unwrap().unwrap();
         let mut w = TensorWriter::new();
         p.write(&mut w, "nov");

@@ -708,7 +708,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     let mut malformed: u64 = 0;
     let mut last_latency: Option<Duration> = None;
     let mut max_latency = Duration::ZERO;
-    let ctrl_c = tokio::signal::ctrl_c();
+    let ctrl_c = super::shutdown_signal();
     tokio::pin!(ctrl_c);
 
     // Sends one step's outcome: command, then the query on disk, then the decision.

@@ -173,3 +173,21 @@ pub fn init_logging(level: Option<&str>) {
         .format_timestamp_millis()
         .try_init();
 }
+
+/// Resolves on SIGINT (Ctrl-C) or SIGTERM (what launch scripts, systemd and `ros2 launch` send),
+/// so that a node closes its recording, with the MCAP footer and summary, before it exits.
+pub async fn shutdown_signal() {
+    use tokio::signal::unix::{signal, SignalKind};
+    match signal(SignalKind::terminate()) {
+        Ok(mut term) => {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+        }
+        Err(e) => {
+            log::warn!("cannot listen for SIGTERM ({e}); only Ctrl-C stops the node cleanly");
+            let _ = tokio::signal::ctrl_c().await;
+        }
+    }
+}

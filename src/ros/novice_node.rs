@@ -124,7 +124,7 @@ pub async fn run_novice(opts: NoviceOptions) -> Result<(), RosError> {
     tokio::pin!(policy_stream);
     let mut served: u64 = 0;
     let mut skipped: u64 = 0;
-    let ctrl_c = tokio::signal::ctrl_c();
+    let ctrl_c = super::shutdown_signal();
     tokio::pin!(ctrl_c);
     loop {
         tokio::select! {
