@@ -70,7 +70,7 @@ if [[ $DO_CARGO -eq 1 ]]; then
     [[ -x "$CARGO" ]] || { echo "[test] cargo not found (install Rust >= 1.88)" >&2; exit 1; }
     # Building needs crates.io (outside the namespace); running may start DDS (inside it).
     if ( cd "$ROOT" && "$CARGO" test --no-run --quiet 2>&1 | tee "$LOGS/cargo-build.log" ); then
-        ( cd "$ROOT" && "$ISO" "$CARGO" test 2>&1 | tee "$LOGS/cargo-test.log" )
+        ( cd "$ROOT" && "$ISO" "$CARGO" test --no-fail-fast 2>&1 | tee "$LOGS/cargo-test.log" )
         rc=${PIPESTATUS[0]}
         [[ $rc -eq 0 ]] || FAILED+=("cargo test (exit $rc)")
         # cargo prints one "test result:" line per test binary; keep them for the summary.

@@ -35,6 +35,7 @@ from conftest import ROOT
 from sim_bridge.__main__ import rollout_expert
 from sim_bridge.bags import mcap_files, read_queries
 from sim_bridge.metrics import read_metrics
+from rclpy.qos import HistoryPolicy, QoSProfile  # noqa: E402
 from sim_bridge.ros_common import QOS_COMMAND, QOS_DECISION
 
 EPISODES = 5
@@ -66,8 +67,15 @@ class Listener:
         self.commands: Counter = Counter()
         self.decisions: list[Decision] = []
         self._lock = threading.Lock()
-        self.sub_cmd = self.node.create_subscription(Command, "command", self._on_cmd, QOS_COMMAND)
-        self.sub_dec = self.node.create_subscription(Decision, "decision", self._on_dec, QOS_DECISION)
+        # A deep reader history: lockstep runs at a few ms per step and this Python executor can
+        # fall behind under load; with the nodes' depth (10) its own cache would drop messages
+        # that were delivered (seen: 14-16 commands of one episode).
+        deep_cmd = QoSProfile(depth=100_000, reliability=QOS_COMMAND.reliability,
+                              durability=QOS_COMMAND.durability, history=HistoryPolicy.KEEP_LAST)
+        deep_dec = QoSProfile(depth=100_000, reliability=QOS_DECISION.reliability,
+                              durability=QOS_DECISION.durability, history=HistoryPolicy.KEEP_LAST)
+        self.sub_cmd = self.node.create_subscription(Command, "command", self._on_cmd, deep_cmd)
+        self.sub_dec = self.node.create_subscription(Decision, "decision", self._on_dec, deep_dec)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         threading.Thread(target=self.executor.spin, daemon=True).start()
