@@ -145,6 +145,11 @@ class ScriptedSim(Node):
             "arbiter publishes command": pubs("command") > 0,
             "arbiter publishes decision": pubs("decision") > 0,
             "arbiter publishes arbiter/status": pubs("arbiter/status") > 0,
+            # The parameter services (tests set tau at run time): their DDS topics.
+            "arbiter serves set_parameters": n(self.get_subscriptions_info_by_topic(
+                "rq/bagger_arbiter/set_parametersRequest", no_mangle=True)) > 0
+            and n(self.get_publishers_info_by_topic(
+                "rr/bagger_arbiter/set_parametersReply", no_mangle=True)) > 0,
         }
         if novice:
             g["novice subscribes to observation"] = subs("observation") > 1
@@ -159,6 +164,8 @@ class ScriptedSim(Node):
             out.update(bytes(i.endpoint_gid[:12]) for i in self.get_subscriptions_info_by_topic(_join(ns, t)))
         for t in ("command", "decision", "arbiter/status", "novice/command"):
             out.update(bytes(i.endpoint_gid[:12]) for i in self.get_publishers_info_by_topic(_join(ns, t)))
+        out.update(bytes(i.endpoint_gid[:12]) for i in self.get_publishers_info_by_topic(
+            "rr/bagger_arbiter/set_parametersReply", no_mangle=True))
         return frozenset(out)
 
     def wait_for_arbiter(self, timeout: float = DISCOVERY_S, arbiter: "Proc | None" = None) -> None:

@@ -68,7 +68,8 @@ def check_rule(sim: ScriptedSim, key) -> None:
 
 def set_param(sim: ScriptedSim, name: str, value: float) -> None:
     client = AsyncParameterClient(sim, "/bagger_arbiter")
-    assert client.wait_for_services(timeout_sec=20.0)
+    # start_nodes() saw the service's DDS endpoints; matching the client's can still take a while.
+    assert client.wait_for_services(timeout_sec=60.0), "the parameter services did not match in 60 s"
     fut = client.set_parameters([Parameter(name, Parameter.Type.DOUBLE, value)])
     assert sim.spin_until(fut.done, 10.0)
     assert fut.result().results[0].successful, fut.result().results[0].reason
@@ -151,7 +152,10 @@ def test_loop_ucb_recording_swaps_and_runtime_tau(ros, tmp_path: Path) -> None:
     bag = tmp_path / "bag"
     sim = ScriptedSim()
     arb, nov = start_nodes(sim, tmp_path, "--record-dir", str(bag),
-                           ros=["-p", "record_inputs:=true", "-p", "record_decisions:=true"],
+                           # The paper's gate (config/reacher.yaml turns the novelty prior on: far
+                           # from D, as these scripted episodes are, the novice would never act).
+                           ros=["-p", "record_inputs:=true", "-p", "record_decisions:=true",
+                                "-p", "novelty_std:=0.0"],
                            before_retry=lambda: shutil.rmtree(bag, ignore_errors=True))
     try:
         episodes = 5
