@@ -2,8 +2,6 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
-
 use bagger::ros::arbiter_node::{run_arbiter, ArbiterOptions};
 
 /// Options of `bagger arbiter`. ROS arguments follow `--ros-args`
@@ -25,30 +23,15 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if let Some(first) = args.ros_args.first() {
-        anyhow::ensure!(
-            first == "--ros-args",
-            "unexpected argument {first:?} (ROS arguments go after --ros-args)"
-        );
-    }
-    // ros2-client checks ROS_DISTRO against the distribution it speaks (Jazzy); set it before
-    // any thread exists.
-    if std::env::var_os("ROS_DISTRO").is_none() {
-        std::env::set_var("ROS_DISTRO", "jazzy");
-    }
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the tokio runtime")?;
-    rt.block_on(run_arbiter(ArbiterOptions {
-        record_dir: args.record_dir,
-        resume: args.resume,
-        model: args.model,
-        argv: args.ros_args,
-    }))
-    .context("bagger arbiter")?;
-    // DDS threads may linger; the node is done.
-    rt.shutdown_timeout(std::time::Duration::from_millis(500));
-    Ok(())
+    let argv = args.ros_args.clone();
+    super::run_node(
+        "bagger arbiter",
+        &args.ros_args,
+        run_arbiter(ArbiterOptions {
+            record_dir: args.record_dir,
+            resume: args.resume,
+            model: args.model,
+            argv,
+        }),
+    )
 }
