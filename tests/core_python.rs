@@ -12,38 +12,10 @@ use bagger::core::policy::PolicyConfig;
 use bagger::core::predictor::Predictor;
 use bagger::core::{rng, Dataset};
 
-/// The project venv's python (`$CARGO_MANIFEST_DIR/.venv/bin/python`, made by
-/// launch_scripts/setup.sh, or `$BAGGER_PYTHON`) if it has numpy, safetensors. Under CI (`CI=true`) a
-/// missing interpreter or module fails the test instead of skipping it.
+mod python_support;
+
 fn python() -> Option<PathBuf> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let py = std::env::var_os("BAGGER_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or(root.join(".venv/bin/python"));
-    let out = Command::new(&py)
-        .args(["-c", "import numpy, safetensors"])
-        .output();
-    let ok = out.as_ref().map(|o| o.status.success()).unwrap_or(false);
-    if !ok {
-        let why = match &out {
-            Ok(o) => String::from_utf8_lossy(&o.stderr).into_owned(),
-            Err(e) => e.to_string(),
-        };
-        let ci = std::env::var("CI")
-            .map(|v| v == "true" || v == "1")
-            .unwrap_or(false);
-        assert!(
-            !ci,
-            "CI=true but {} cannot import numpy, safetensors: {why} (run launch_scripts/setup.sh)",
-            py.display()
-        );
-        eprintln!(
-            "SKIPPED core_python: {} cannot import numpy, safetensors: {why}",
-            py.display()
-        );
-        return None;
-    }
-    Some(py)
+    python_support::venv_python("numpy, safetensors", "core_python")
 }
 
 #[test]

@@ -11,38 +11,10 @@ use bagger::core::predictor::{ErrorPredictor, ExactGp, GpConfig, RbfHyper};
 use nalgebra::DMatrix;
 use serde_json::Value;
 
-/// The project venv's python (`$CARGO_MANIFEST_DIR/.venv/bin/python`, made by
-/// launch_scripts/setup.sh, or `$BAGGER_PYTHON`) if it has numpy, sklearn. Under CI (`CI=true`) a
-/// missing interpreter or module fails the test instead of skipping it.
+mod python_support;
+
 fn python() -> Option<PathBuf> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let py = std::env::var_os("BAGGER_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or(root.join(".venv/bin/python"));
-    let out = Command::new(&py)
-        .args(["-c", "import numpy, sklearn"])
-        .output();
-    let ok = out.as_ref().map(|o| o.status.success()).unwrap_or(false);
-    if !ok {
-        let why = match &out {
-            Ok(o) => String::from_utf8_lossy(&o.stderr).into_owned(),
-            Err(e) => e.to_string(),
-        };
-        let ci = std::env::var("CI")
-            .map(|v| v == "true" || v == "1")
-            .unwrap_or(false);
-        assert!(
-            !ci,
-            "CI=true but {} cannot import numpy, sklearn: {why} (run launch_scripts/setup.sh)",
-            py.display()
-        );
-        eprintln!(
-            "SKIPPED core_sklearn: {} cannot import numpy, sklearn: {why}",
-            py.display()
-        );
-        return None;
-    }
-    Some(py)
+    python_support::venv_python("numpy, sklearn", "core_sklearn")
 }
 
 fn matrix(v: &Value) -> DMatrix<f64> {
