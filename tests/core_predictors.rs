@@ -4,7 +4,7 @@
 
 use bagger::core::predictor::{
     Calibration, Ensemble, EnsembleConfig, ErrorPredictor, ExactGp, GpConfig, InducingInit,
-    McDropout, McDropoutConfig, SparseGp,
+    McDropout, McDropoutConfig, RbfHyper, SparseGp,
 };
 use bagger::core::rng;
 use nalgebra::DMatrix;
@@ -222,6 +222,37 @@ fn sparse_gp_on_more_data_than_inducing_points_covers() {
     assert!((0.91..=0.99).contains(&two), "two-sided coverage {two}");
     let (near, far) = near_far(&p, 2, 6.0);
     assert!(far > 2.5 * near, "sigma near {near}, far {far}");
+}
+
+/// Nearly coincident inducing points and the smallest noise the search allows make
+/// B = I + Luu^-1 Kuf Kfu Luu^-T / s2 indefinite in floating point at the initial jitter (a
+/// retrain on 8000 Hopper-sized states failed so); the fit must raise the jitter and go on.
+#[test]
+fn sparse_gp_with_near_duplicate_inducing_points_and_tiny_noise_fits() {
+    let (x, y) = data(3, 4000, 0.0, 41);
+    let mut z = x.columns(0, 100).into_owned();
+    let mut twin = z.clone();
+    twin.iter_mut().for_each(|v| *v += 1e-9);
+    z = DMatrix::from_fn(3, 200, |i, j| {
+        if j < 100 {
+            z[(i, j)]
+        } else {
+            twin[(i, j - 100)]
+        }
+    });
+    let hyper = RbfHyper {
+        length_scales: vec![3.0; 3],
+        amplitude: 1.0,
+        noise: 1e-5,
+    };
+    let cfg = GpConfig::default();
+    let p = SparseGp::fit_fixed(&cfg, &x, &y, &z, hyper).expect("fits with a larger jitter");
+    for j in [0, 17, 999, 3999] {
+        let s: Vec<f64> = x.column(j).iter().copied().collect();
+        let e = p.predict(&s, 0);
+        assert!(e.is_finite(), "{e:?}");
+        assert!((e.mu - y[j]).abs() < 0.05, "mu {} vs y {}", e.mu, y[j]);
+    }
 }
 
 #[test]

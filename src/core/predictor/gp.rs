@@ -873,47 +873,27 @@ impl SparseGp {
         }
         let zs = scale_cols(&z, &hyper.length_scales);
         let xs = scale_cols(&p.xs, &hyper.length_scales);
-        let m = z.ncols();
         let kuf = cross_kernel_gemm(&zs, &xs, amp); // m x n
         let kuu0 = cross_kernel(&zs, &zs, amp);
+        // P = Kuf Kfu (O(n m^2), lower-blocked gemm), b = Kuf y
+        let b0 = &kuf * &p.yn;
+        let pm = linalg::syrk_lower(&kuf);
+        drop(kuf);
+        // Jitter on Kuu starts negligible and grows tenfold until both Kuu and
+        // B = I + Luu^-1 P Luu^-T / s2 factor: with a small fitted noise and close inducing
+        // points, rounding makes B indefinite at the smallest jitter (seen at n = 8000, m = 256).
         let mut jitter = 1e-10 * amp;
-        let luu = loop {
-            let mut kuu = kuu0.clone();
-            for i in 0..m {
-                kuu[(i, i)] += jitter;
-            }
-            if linalg::cholesky_in_place(&mut kuu) {
-                break kuu;
+        let (luu, lb, c) = loop {
+            if let Some(f) = Self::factor(&kuu0, &pm, &b0, s2, jitter) {
+                break f;
             }
             jitter *= 10.0;
-            if jitter > 1e-4 * amp {
+            if jitter > 1e-2 * amp {
                 return Err(PredictorError::Linalg(
-                    "inducing covariance not positive definite".into(),
+                    "inducing covariance not positive definite at any jitter up to 1e-2".into(),
                 ));
             }
         };
-        // P = Kuf Kfu (O(n m^2), lower-blocked gemm), B = I + Luu^-1 P Luu^-T / s2 (O(m^3))
-        let b = &kuf * &p.yn;
-        let pm = linalg::syrk_lower(&kuf);
-        drop(kuf);
-        let mut t = pm;
-        linalg::solve_lower_in_place(&luu, 0, &mut t); // Luu^-1 P
-        let mut bm = t.transpose();
-        linalg::solve_lower_in_place(&luu, 0, &mut bm); // Luu^-1 (Luu^-1 P)^T
-        bm = (&bm + bm.transpose()) * 0.5;
-        bm /= s2;
-        for i in 0..m {
-            bm[(i, i)] += 1.0;
-        }
-        let mut b = b.as_slice().to_vec();
-        forward_subst(&luu, &mut b);
-        let mut lb = bm;
-        if !linalg::cholesky_in_place(&mut lb) {
-            return Err(PredictorError::Linalg("B not positive definite".into()));
-        }
-        let mut c = b;
-        forward_subst(&lb, &mut c);
-        let c = DVector::from_vec(c) / s2;
         Ok(SparseGp {
             x_norm: p.x_norm,
             z,
@@ -927,6 +907,42 @@ impl SparseGp {
             lb,
             c,
         })
+    }
+
+    /// Luu = chol(Kuu + jitter I), Lb = chol(B) and c = Lb^-1 Luu^-1 b / s2, or `None` when
+    /// a factorisation fails at this jitter.
+    fn factor(
+        kuu0: &DMatrix<f64>,
+        pm: &DMatrix<f64>,
+        b0: &DVector<f64>,
+        s2: f64,
+        jitter: f64,
+    ) -> Option<(DMatrix<f64>, DMatrix<f64>, DVector<f64>)> {
+        let m = kuu0.nrows();
+        let mut luu = kuu0.clone();
+        for i in 0..m {
+            luu[(i, i)] += jitter;
+        }
+        if !linalg::cholesky_in_place(&mut luu) {
+            return None;
+        }
+        let mut t = pm.clone();
+        linalg::solve_lower_in_place(&luu, 0, &mut t); // Luu^-1 P
+        let mut bm = t.transpose();
+        linalg::solve_lower_in_place(&luu, 0, &mut bm); // Luu^-1 (Luu^-1 P)^T
+        bm = (&bm + bm.transpose()) * 0.5;
+        bm /= s2;
+        for i in 0..m {
+            bm[(i, i)] += 1.0;
+        }
+        let mut b = b0.as_slice().to_vec();
+        forward_subst(&luu, &mut b);
+        if !linalg::cholesky_in_place(&mut bm) {
+            return None;
+        }
+        let mut c = b;
+        forward_subst(&bm, &mut c);
+        Some((luu, bm, DVector::from_vec(c) / s2))
     }
 
     pub fn hyper(&self) -> &RbfHyper {
