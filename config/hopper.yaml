@@ -1,5 +1,5 @@
 # bagger parameters for MuJoCo Hopper (paper settings: novice MLP 2x32, psi = GP, tau 0.5).
-# The expert (sampling MPC) needs about 90 ms a step, hence the long expert timeout.
+# Observation: Gymnasium Hopper-v5 (11 numbers); expert: the shipped ARS linear policy.
 /**/bagger_arbiter:
   ros__parameters:
     gate: bagger
@@ -16,8 +16,23 @@
     action_high: [1.0, 1.0, 1.0]
     novice_hidden: [32, 32]
     novice_timeout_ms: 20.0
-    expert_timeout_ms: 1000.0
+    expert_timeout_ms: 500.0
     fallback: hold
+    # The GP in the loop: exact up to 300 samples, then sparse (256 inducing points) with
+    # hyperparameters fitted on 300 of them: about 0.5 s per retrain at 8000 samples.
+    gp_exact_max: 300
+    gp_inducing: 256
+    gp_hyper_subset: 300
+    gp_restarts: 0
+    gp_max_iter: 100
+    # SafeDAgger's label bound, as on Reacher equal to tau.
+    tau_safe: 0.5
+    # Beyond the paper: a state far from D is unsafe (src/core/novelty.rs). The prior must
+    # exceed tau / k = 0.25 to hand a novel state to the expert at all. 8 episodes of seed 0:
+    # without it (std 0) the novice fell in all 7 after the first; std 0.5 with length 1.0
+    # fell in 4; with length 0.5 in none (mean return 3218, expert 3237).
+    novelty_std: 0.5
+    novelty_length: 0.5
     seed: 0
     min_samples: 10
     record_decisions: false

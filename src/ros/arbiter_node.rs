@@ -22,7 +22,13 @@
 //! | `mc_samples` | 32 | M, MC-dropout passes per decision |
 //! | `gate` | bagger | bagger, dagger, safedagger, expert, novice |
 //! | `predictor` | mc_dropout | mc_dropout, gp, ensemble |
+//! | `gp_exact_max`, `gp_inducing`, `gp_hyper_subset`, `gp_restarts`, `gp_max_iter` | 300, 256, 300, 0, 100 | predictor gp: exact GP up to `gp_exact_max` samples of D, else sparse with `gp_inducing` points; hyperparameters by L-BFGS on `gp_hyper_subset` samples (about 0.5 s per retrain at 8000 11-D samples) |
 //! | `mode` | lockstep | lockstep or realtime |
+//! | `tau_safe` | 0.15 | safedagger: error bound of the safety classifier's label |
+//! | `novice_hidden` | [16, 16] | hidden widths of the novice MLP |
+//! | `min_samples` | 10 | queries needed before the first retrain |
+//! | `novelty_std`, `novelty_length` | 0.0, 1.0 | novelty prior ([`crate::core::novelty`]): error std assumed far from D, and its length scale in standardised state units (std 0: the paper's gate) |
+//! | `oof_folds` | 0 | psi on K-fold out-of-fold novice errors (0: in-sample, as the paper) |
 //! | `novice_timeout_ms` | 20 | wait for the novice after an observation |
 //! | `expert_timeout_ms` | 500 | wait for the expert after an observation |
 //! | `fallback` | hold | zero or hold |
@@ -239,6 +245,36 @@ pub fn param_specs() -> Vec<ParamSpec> {
             false,
         ),
         s(
+            "gp_exact_max",
+            P::Integer(300),
+            "predictor gp: largest D fitted by the exact GP; above it the sparse GP",
+            false,
+        ),
+        s(
+            "gp_inducing",
+            P::Integer(256),
+            "predictor gp: inducing points of the sparse GP",
+            false,
+        ),
+        s(
+            "gp_hyper_subset",
+            P::Integer(300),
+            "predictor gp: random share of D the sparse GP fits its hyperparameters on",
+            false,
+        ),
+        s(
+            "gp_restarts",
+            P::Integer(0),
+            "predictor gp: random restarts of the hyperparameter search",
+            false,
+        ),
+        s(
+            "gp_max_iter",
+            P::Integer(100),
+            "predictor gp: L-BFGS iterations of the hyperparameter search",
+            false,
+        ),
+        s(
             "oof_folds",
             P::Integer(0),
             "train psi on K-fold out-of-fold novice errors (0: in-sample errors, as the paper)",
@@ -373,7 +409,18 @@ fn learner_config(
             samples: mc_samples,
             ..McDropoutConfig::default()
         }),
-        "gp" => PredictorConfig::Gp(GpConfig::default()),
+        "gp" => {
+            let gp = GpConfig {
+                exact_max: p.usize("gp_exact_max")?,
+                inducing: p.usize("gp_inducing")?,
+                hyper_subset: p.usize("gp_hyper_subset")?,
+                restarts: p.usize("gp_restarts")?,
+                max_iter: p.usize("gp_max_iter")?,
+                ..GpConfig::default()
+            };
+            gp.check().map_err(|e| RosError::Config(e.to_string()))?;
+            PredictorConfig::Gp(gp)
+        }
         "ensemble" => PredictorConfig::Ensemble(EnsembleConfig::default()),
         other => {
             return Err(RosError::Config(format!(

@@ -89,7 +89,7 @@ impl Default for GpConfig {
 }
 
 impl GpConfig {
-    fn check(&self) -> Result<(), PredictorError> {
+    pub fn check(&self) -> Result<(), PredictorError> {
         let ok = self.bounds.0 > 0.0
             && self.bounds.1 > self.bounds.0
             && self.length_scale_init > 0.0
