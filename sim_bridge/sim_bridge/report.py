@@ -31,6 +31,7 @@ class Run:
     queries: list[int]
     fallbacks: int
     wall_s: float
+    terminated: list[bool] = field(default_factory=list)
 
     @property
     def total_queries(self) -> int:
@@ -72,6 +73,7 @@ def load(root: Path) -> dict[str, Config]:
             queries=[int(r["queries"]) for r in rows],
             fallbacks=sum(int(r["fallbacks"]) for r in rows),
             wall_s=sum(float(r["wall_s"]) for r in rows),
+            terminated=[r.get("terminated", "0") not in ("0", "", "False") for r in rows],
         )
         configs.setdefault(name, Config(name)).runs.append(run)
     return configs
@@ -94,18 +96,35 @@ def _per_episode(runs: list[Run], attr: str) -> tuple[list[float], list[float], 
     return mean, lo, hi
 
 
+def unsafe_episode(ret: float, expert: float) -> bool:
+    """An episode is unsafe when it is worse than twice the expert's cost (negative rewards,
+    Reacher) or below half the expert's return (positive rewards, Hopper)."""
+    if expert < 0:
+        return ret < 2 * expert
+    if expert > 0:
+        return ret < 0.5 * expert
+    return False
+
+
+def safety_rule(expert: float) -> str:
+    if expert < 0:
+        return "worse than 2x the expert's cost"
+    return "below half the expert's return"
+
+
 def summarise(configs: dict[str, Config]) -> dict:
     ref = configs.get(REFERENCE)
     expert_ep = _mean_std([x for r in ref.runs for x in r.returns])[0] if ref else math.nan
-    out: dict = {"expert_return_per_episode": expert_ep, "configs": {}}
+    out: dict = {"expert_return_per_episode": expert_ep, "safety_rule": safety_rule(expert_ep),
+                 "configs": {}}
     dagger = configs.get("dagger")
     dagger_q = _mean_std([r.total_queries for r in dagger.runs])[0] if dagger else math.nan
     for c in _ordered(configs):
         q = _mean_std([float(r.total_queries) for r in c.runs])
         cum = _mean_std([r.cumulative for r in c.runs])
         mean_ep, _, _ = _per_episode(c.runs, "returns")
-        # Safety: the episodes whose mean return is worse than twice the expert's cost.
-        unsafe = [e for e, v in enumerate(mean_ep) if expert_ep < 0 and v < 2 * expert_ep]
+        # Safety: the episodes whose mean return is unsafe against the expert's mean.
+        unsafe = [e for e, v in enumerate(mean_ep) if unsafe_episode(v, expert_ep)]
         # The same, run by run, against the expert on the same seed (the same targets).
         ref_by_seed = {r.seed: r.returns for r in ref.runs} if ref else {}
         paired = [
@@ -113,7 +132,7 @@ def summarise(configs: dict[str, Config]) -> dict:
             for r in c.runs if r.seed in ref_by_seed
             for e, ret in enumerate(r.returns) if e < len(ref_by_seed[r.seed])
         ]
-        worse_paired = sum(1 for ret, exp in paired if exp < 0 and ret < 2 * exp)
+        worse_paired = sum(1 for ret, exp in paired if unsafe_episode(ret, exp))
         out["configs"][c.name] = {
             "seeds": len(c.runs),
             "episodes": len(mean_ep),
@@ -123,8 +142,9 @@ def summarise(configs: dict[str, Config]) -> dict:
             "cumulative_reward_mean": cum[0],
             "cumulative_reward_std": cum[1],
             "fallbacks": sum(r.fallbacks for r in c.runs),
-            "episodes_worse_than_2x_expert_cost": unsafe,
-            "run_episodes_worse_than_2x_same_target_expert": worse_paired,
+            "mean_curve_unsafe_episodes": unsafe,
+            "run_episodes_unsafe_vs_same_seed_expert": worse_paired,
+            "terminated_episodes": sum(sum(r.terminated) for r in c.runs),
             "run_episodes_paired": len(paired),
             "worst_episode_return": min(x for r in c.runs for x in r.returns),
             "first_episode_return_mean": mean_ep[0] if mean_ep else math.nan,
@@ -133,9 +153,12 @@ def summarise(configs: dict[str, Config]) -> dict:
 
 
 def table_markdown(summary: dict) -> str:
+    rule = summary["safety_rule"]
     lines = [
-        "| configuration | seeds | episodes | queries (mean +- std) | queries / DAgger's | cumulative reward (mean +- std) | worst episode | mean-curve episodes worse than 2x expert cost | run episodes worse than 2x the expert on the same target |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| configuration | seeds | episodes | queries (mean +- std) | queries / DAgger's | "
+        "cumulative reward (mean +- std) | worst episode | episodes ended by the task | "
+        f"mean-curve episodes {rule} | run episodes {rule} on the same seed |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in summary["configs"].items():
         ratio = s["queries_vs_dagger"]
@@ -144,8 +167,9 @@ def table_markdown(summary: dict) -> str:
             f"| {'%.1f%%' % (100 * ratio) if ratio is not None else '-'} "
             f"| {s['cumulative_reward_mean']:.1f} +- {s['cumulative_reward_std']:.1f} "
             f"| {s['worst_episode_return']:.2f} "
-            f"| {len(s['episodes_worse_than_2x_expert_cost'])} "
-            f"| {s['run_episodes_worse_than_2x_same_target_expert']} of {s['run_episodes_paired']} |"
+            f"| {s['terminated_episodes']} "
+            f"| {len(s['mean_curve_unsafe_episodes'])} "
+            f"| {s['run_episodes_unsafe_vs_same_seed_expert']} of {s['run_episodes_paired']} |"
         )
     e = summary["expert_return_per_episode"]
     if not math.isnan(e):
@@ -179,7 +203,9 @@ def plot(configs: dict[str, Config], summary: dict, out: Path) -> list[Path]:
                 ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.15, lw=0)
             if attr == "returns" and not math.isnan(e):
                 ax.axhline(e, color="k", ls="--", lw=1, label=f"expert ({e:.2f})")
-                ax.axhline(2 * e, color="grey", ls=":", lw=1, label="2x expert cost")
+                bound = 2 * e if e < 0 else 0.5 * e
+                ax.axhline(bound, color="grey", ls=":", lw=1,
+                           label="2x expert cost" if e < 0 else "half the expert's return")
             if i == 1:
                 ax.set_ylim(4 * e, 0)
                 ax.set_title("zoom: 0 to 4x the expert's cost")
