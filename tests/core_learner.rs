@@ -213,6 +213,18 @@ fn trained_model(with_safety: bool) -> (Model, Dataset) {
     (m, d)
 }
 
+/// Two models trained alike are the same file, byte for byte (the safetensors header's
+/// metadata comes from a HashMap; its keys are sorted before writing).
+#[test]
+fn identically_trained_models_are_identical_files() {
+    let (a, _) = trained_model(true);
+    let (b, _) = trained_model(true);
+    assert_eq!(a, b);
+    for _ in 0..4 {
+        assert_eq!(a.to_bytes().unwrap(), b.to_bytes().unwrap());
+    }
+}
+
 #[test]
 fn model_files_round_trip() {
     let (m, _) = trained_model(true);

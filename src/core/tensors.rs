@@ -63,8 +63,38 @@ impl TensorWriter {
                 TensorView::new(Dtype::F64, shape.clone(), bytes)?,
             ));
         }
-        Ok(safetensors::serialize(views, Some(self.metadata.clone()))?)
+        let bytes = safetensors::serialize(views, Some(self.metadata.clone()))?;
+        Ok(canonical_header(bytes))
     }
+}
+
+/// The same file with its JSON header's keys sorted: safetensors writes `__metadata__` from a
+/// `HashMap`, so two identical models could differ in bytes. The header keeps its length (same
+/// keys and values, compact JSON, padded with spaces as safetensors pads it).
+fn canonical_header(mut bytes: Vec<u8>) -> Vec<u8> {
+    let Some(len) = bytes
+        .get(..8)
+        .and_then(|b| <[u8; 8]>::try_from(b).ok())
+        .map(|b| u64::from_le_bytes(b) as usize)
+    else {
+        return bytes;
+    };
+    let Some(header) = bytes.get(8..8 + len) else {
+        return bytes;
+    };
+    // serde_json's Map is a BTreeMap: serialising a parsed Value sorts every object's keys.
+    let Ok(value) = serde_json::from_slice::<serde_json::Value>(header) else {
+        return bytes;
+    };
+    let Ok(mut sorted) = serde_json::to_vec(&value) else {
+        return bytes;
+    };
+    if sorted.len() > len {
+        return bytes;
+    }
+    sorted.resize(len, b' ');
+    bytes[8..8 + len].copy_from_slice(&sorted);
+    bytes
 }
 
 /// Reads tensors back with shape and value checks.
