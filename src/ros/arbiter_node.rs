@@ -1022,3 +1022,67 @@ fn publish_policy(p: &Publisher<PolicyUpdate>, m: &Model) {
         Err(e) => log::error!("serialising policy {}: {e}", m.version),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::predictor::PredictorConfig;
+    use crate::ros::args::ParamSource;
+
+    fn load(sources: &[ParamSource]) -> Result<(ParamSet, Settings), RosError> {
+        let p = ParamSet::load(&param_specs(), sources, "/bagger_arbiter")?;
+        let s = Settings::from_params(&p)?;
+        Ok((p, s))
+    }
+
+    fn config(task: &str) -> ParamSource {
+        ParamSource::File(
+            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join("config")
+                .join(format!("{task}.yaml")),
+        )
+    }
+
+    #[test]
+    fn shipped_configs_load_with_every_key_known() {
+        for task in ["reacher", "hopper"] {
+            let (p, s) = load(&[config(task)]).unwrap();
+            assert!(p.ignored.is_empty(), "{task}: unknown keys {:?}", p.ignored);
+            assert!(s.learner.novelty.enabled(), "{task}: novelty prior on");
+        }
+        let (_, hopper) = load(&[config("hopper")]).unwrap();
+        assert_eq!(hopper.arbiter.obs_dim, 11);
+        match hopper.learner.predictor {
+            Some(PredictorConfig::Gp(gp)) => {
+                assert_eq!(
+                    (gp.exact_max, gp.inducing, gp.hyper_subset),
+                    (300, 256, 300)
+                );
+                assert_eq!((gp.restarts, gp.max_iter), (0, 100));
+            }
+            other => panic!("hopper predictor {other:?}"),
+        }
+    }
+
+    #[test]
+    fn bad_gp_settings_are_a_clear_error() {
+        let set = |name: &str, value: &str| ParamSource::Override {
+            name: name.into(),
+            value: value.into(),
+        };
+        let err = load(&[config("hopper"), set("gp_inducing", "0")])
+            .err()
+            .expect("0 inducing points is refused");
+        assert!(
+            matches!(err, RosError::Config(_)) && err.to_string().contains("inducing"),
+            "{err}"
+        );
+        let err = load(&[config("hopper"), set("gp_hyper_subset", "1")])
+            .err()
+            .expect("a 1-point hyperparameter subset is refused");
+        assert!(
+            matches!(err, RosError::Config(_)) && err.to_string().contains("subset"),
+            "{err}"
+        );
+    }
+}

@@ -90,21 +90,29 @@ impl Default for GpConfig {
 
 impl GpConfig {
     pub fn check(&self) -> Result<(), PredictorError> {
-        let ok = self.bounds.0 > 0.0
-            && self.bounds.1 > self.bounds.0
-            && self.length_scale_init > 0.0
-            && self.noise_init > 0.0
-            && self.amplitude_init > 0.0
-            && self.alpha >= 0.0
-            && self.inducing > 0
-            && self.ftol >= 0.0
-            && self.gtol >= 0.0
-            && self.hyper_subset > 1;
-        if ok {
-            Ok(())
-        } else {
-            Err(PredictorError::Config(format!("{self:?}")))
+        let bad = |what: &str| Err(PredictorError::Config(format!("GP: {what}")));
+        if !(self.bounds.0 > 0.0 && self.bounds.1 > self.bounds.0) {
+            return bad(&format!(
+                "bounds must be 0 < low < high, got {:?}",
+                self.bounds
+            ));
         }
+        if !(self.length_scale_init > 0.0 && self.noise_init > 0.0 && self.amplitude_init > 0.0) {
+            return bad("initial length scale, noise and amplitude must be > 0");
+        }
+        if !(self.alpha >= 0.0 && self.ftol >= 0.0 && self.gtol >= 0.0) {
+            return bad("alpha, ftol and gtol must be >= 0");
+        }
+        if self.inducing == 0 {
+            return bad("inducing points must be > 0");
+        }
+        if self.hyper_subset < 2 {
+            return bad(&format!(
+                "the hyperparameter subset needs >= 2 samples, got {}",
+                self.hyper_subset
+            ));
+        }
+        Ok(())
     }
 }
 
