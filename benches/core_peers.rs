@@ -2,7 +2,8 @@
 //! - the p50 of one BAgger decision (11-d observation, psi 2x16, M = 32), timed call by call
 //!   (as the NumPy peer times its decision), and of one novice action;
 //! - GP fit + predict timings with held-out UCB coverage, one shot per size (a fit takes
-//!   seconds, so criterion's repeated sampling is not used).
+//!   seconds, so criterion's repeated sampling is not used): exact, sparse (the library's
+//!   defaults) and `sparse_loop` (the arbiter's in-loop settings, the `gp_*` parameters).
 //!
 //! Also writes the benchmark data (`train.csv`, `test.csv`) that the Python peers read, so both
 //! sides fit the same samples.
@@ -182,6 +183,21 @@ fn main() -> std::io::Result<()> {
         let t0 = Instant::now();
         let gp = SparseGp::fit(&cfg, &xn, &e[..n], 0).map_err(std::io::Error::other)?;
         report("sparse", n, t0.elapsed().as_secs_f64(), &gp, &xt, &et);
+    }
+    // The arbiter's in-loop GP (`gp_*` parameter defaults, config/hopper.yaml): fewer inducing
+    // points, hyperparameters on 300 samples, one L-BFGS start of at most 100 iterations.
+    let lp = GpConfig {
+        inducing: 256,
+        hyper_subset: 300,
+        restarts: 0,
+        max_iter: 100,
+        ..GpConfig::default()
+    };
+    for &n in &sparse {
+        let xn = x.columns(0, n).clone_owned();
+        let t0 = Instant::now();
+        let gp = SparseGp::fit(&lp, &xn, &e[..n], 0).map_err(std::io::Error::other)?;
+        report("sparse_loop", n, t0.elapsed().as_secs_f64(), &gp, &xt, &et);
     }
     Ok(())
 }
