@@ -52,7 +52,7 @@ use super::args::{NodeIdentity, RosArgs};
 use super::diagnostics::{self, RecordingState, Snapshot};
 use super::params::{ParamSet, ParamSpec};
 use super::recorder::{Recorder, RecorderTopics};
-use super::{init_logging, open_node, publisher, qos, subscription, RosError};
+use super::{init_logging, open_node, publisher, qos, subscription, RosError, Spinner};
 use crate::arbiter::kmode::{self, KChoice, KMode};
 use crate::arbiter::validate::Bounds;
 use crate::arbiter::{Arbiter, ArbiterConfig, Counters, EpisodeStats, Fallback, Mode, Outcome};
@@ -583,12 +583,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     )?;
     let queries_topic = id.resolve(QUERIES_TOPIC, &remaps)?;
 
-    let spinner = node.spinner().map_err(RosError::dds)?;
-    tokio::spawn(async move {
-        if let Err(e) = spinner.spin().await {
-            log::error!("spinner stopped: {e:?}");
-        }
-    });
+    let spinner = Spinner::start(&mut node)?;
 
     // D, from the recording being resumed.
     let obs_dim = settings.arbiter.obs_dim;
@@ -980,6 +975,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         arb.counters().steps,
         queries_total
     );
+    spinner.stop(node).await;
     Ok(())
 }
 

@@ -72,6 +72,35 @@ pub fn open_node(id: &NodeIdentity, options: NodeOptions) -> Result<(Context, No
     Ok((ctx, node))
 }
 
+/// The node's spinner (parameter services, graph events) as a tokio task. [`Spinner::stop`]
+/// drops the node, which tells the spinner to end, and waits for it while the node's context
+/// is still alive: left to the runtime's shutdown, its entities were removed from an already
+/// closed participant, one ERROR line each (13 per node at every shutdown).
+pub struct Spinner(tokio::task::JoinHandle<()>);
+
+impl Spinner {
+    pub fn start(node: &mut Node) -> Result<Spinner, RosError> {
+        let spinner = node.spinner().map_err(RosError::dds)?;
+        Ok(Spinner(tokio::spawn(async move {
+            if let Err(e) = spinner.spin().await {
+                log::error!("spinner stopped: {e:?}");
+            }
+        })))
+    }
+
+    pub async fn stop(self, node: Node) {
+        drop(node);
+        let mut task = self.0;
+        if tokio::time::timeout(std::time::Duration::from_secs(2), &mut task)
+            .await
+            .is_err()
+        {
+            log::warn!("the node's spinner did not stop in 2 s; aborting it");
+            task.abort();
+        }
+    }
+}
+
 /// The QoS of each topic (docs/ARCHITECTURE.md).
 pub mod qos {
     use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};

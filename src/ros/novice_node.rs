@@ -16,7 +16,7 @@ use ros2_client::{NodeOptions, ParameterValue};
 
 use super::args::{NodeIdentity, RosArgs};
 use super::params::{ParamSet, ParamSpec};
-use super::{init_logging, open_node, publisher, qos, subscription, RosError};
+use super::{init_logging, open_node, publisher, qos, subscription, RosError, Spinner};
 use crate::core::policy::NovicePolicy;
 use crate::msgs::{Command, Header, Observation, PolicyUpdate};
 
@@ -97,12 +97,7 @@ pub async fn run_novice(opts: NoviceOptions) -> Result<(), RosError> {
         "novice/command",
         qos::reliable(qos::COMMAND_DEPTH),
     )?;
-    let spinner = node.spinner().map_err(RosError::dds)?;
-    tokio::spawn(async move {
-        if let Err(e) = spinner.spin().await {
-            log::error!("spinner stopped: {e:?}");
-        }
-    });
+    let spinner = Spinner::start(&mut node)?;
     log::info!(
         "{} up: {obs_topic} -> {cmd_topic}, policy from {policy_topic}",
         id.fully_qualified_name()
@@ -183,6 +178,7 @@ pub async fn run_novice(opts: NoviceOptions) -> Result<(), RosError> {
         }
     }
     log::info!("served {served} commands");
+    spinner.stop(node).await;
     Ok(())
 }
 

@@ -195,6 +195,11 @@ def test_loop_ucb_recording_swaps_and_runtime_tau(ros, tmp_path: Path) -> None:
         nov.stop()
     log = arb.text()
     assert log.count("episode ") >= episodes and "model v5" in log
+    # A clean run ends clean: no ERROR at shutdown (the nodes' spinners once outlived their
+    # participant and logged 13 "Cannot remove Reader/Writer" lines each).
+    for name, text in (("arbiter", log), ("novice", nov.text())):
+        errors = [line for line in text.splitlines() if " ERROR " in line]
+        assert not errors, f"{name}: " + "\n".join(errors[:5])
 
     acked = [sim.decisions[k] for k in steps if sim.decisions[k].query]
     for reader in (read_mcap_queries, read_rosbags_queries):
