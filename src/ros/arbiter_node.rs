@@ -1066,16 +1066,16 @@ mod tests {
             name: name.into(),
             value: value.into(),
         };
-        let err = load(&[config("hopper"), set("gp_inducing", "0")])
-            .err()
-            .expect("0 inducing points is refused");
+        let Err(err) = load(&[config("hopper"), set("gp_inducing", "0")]) else {
+            panic!("0 inducing points is refused");
+        };
         assert!(
             matches!(err, RosError::Config(_)) && err.to_string().contains("inducing"),
             "{err}"
         );
-        let err = load(&[config("hopper"), set("gp_hyper_subset", "1")])
-            .err()
-            .expect("a 1-point hyperparameter subset is refused");
+        let Err(err) = load(&[config("hopper"), set("gp_hyper_subset", "1")]) else {
+            panic!("a 1-point hyperparameter subset is refused");
+        };
         assert!(
             matches!(err, RosError::Config(_)) && err.to_string().contains("subset"),
             "{err}"
