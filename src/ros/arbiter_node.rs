@@ -32,6 +32,7 @@
 //! | `novice_timeout_ms` | 20 | wait for the novice after an observation |
 //! | `expert_timeout_ms` | 500 | wait for the expert after an observation |
 //! | `fallback` | hold | zero or hold |
+//! | `startup_wait_ms` | 5000 | at start, wait this long for the expert's publisher to match before the first (latched) `arbiter/status`, which a lockstep sim waits for |
 //! | `action_low`, `action_high` | [-1,-1], [1,1] | command bounds |
 //! | `obs_dim`, `act_dim` | 10, 2 | lengths of observations and commands |
 //! | `seed` | 0 | per-step randomness and training seeds |
@@ -245,6 +246,12 @@ pub fn param_specs() -> Vec<ParamSpec> {
             false,
         ),
         s(
+            "startup_wait_ms",
+            P::Double(5000.0),
+            "wait at start for the expert's publisher to match before announcing arbiter/status (0: do not wait)",
+            false,
+        ),
+        s(
             "gp_exact_max",
             P::Integer(300),
             "predictor gp: largest D fitted by the exact GP; above it the sparse GP",
@@ -308,6 +315,8 @@ pub struct Settings {
     pub record_decisions: bool,
     pub record_inputs: bool,
     pub frame_id: String,
+    /// How long to wait for the expert's publisher before announcing the status.
+    pub startup_wait: Duration,
 }
 
 impl Settings {
@@ -385,6 +394,7 @@ impl Settings {
             record_decisions: p.bool("record_decisions")?,
             record_inputs: p.bool("record_inputs")?,
             frame_id: p.string("frame_id")?,
+            startup_wait: ms("startup_wait_ms")?,
         })
     }
 }
@@ -633,7 +643,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
             decisions: decision_topic.clone(),
             observation: obs_topic.clone(),
             novice: novice_topic,
-            expert: expert_topic,
+            expert: expert_topic.clone(),
         },
         settings.record_decisions,
         settings.record_inputs,
@@ -712,6 +722,28 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
             predictor: settings.predictor.clone(),
             recording_ok: !matches!(rec.state, RecordingState::Failed { .. }),
         };
+    // The sim starts a lockstep run on this latched status. Announce it once the expert's
+    // publisher is matched: commands the expert sends before that match are lost (volatile
+    // topic), and the arbiter would fall back on those steps (seen: 5 steps of a Hopper
+    // run's first episode).
+    let wait = settings.startup_wait;
+    if !wait.is_zero() {
+        let t0 = Instant::now();
+        while expert_sub.get_publisher_count(&node) == 0 && t0.elapsed() < wait {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        if expert_sub.get_publisher_count(&node) == 0 {
+            log::warn!(
+                "no publisher on {expert_topic} matched within {:.1} s; announcing anyway (the expert's first commands may be missed)",
+                wait.as_secs_f64()
+            );
+        } else {
+            log::info!(
+                "expert publisher on {expert_topic} matched after {:.2} s",
+                t0.elapsed().as_secs_f64()
+            );
+        }
+    }
     publish_status(
         &status_pub,
         status(

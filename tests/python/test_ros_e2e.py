@@ -195,6 +195,8 @@ def test_loop_ucb_recording_swaps_and_runtime_tau(ros, tmp_path: Path) -> None:
         nov.stop()
     log = arb.text()
     assert log.count("episode ") >= episodes and "model v5" in log
+    # The status that starts the run went out once the expert's publisher was matched.
+    assert "expert publisher on /expert/command matched after" in log
     # A clean run ends clean: no ERROR at shutdown (the nodes' spinners once outlived their
     # participant and logged 13 "Cannot remove Reader/Writer" lines each).
     for name, text in (("arbiter", log), ("novice", nov.text())):
