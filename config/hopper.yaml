@@ -28,10 +28,12 @@
     # SafeDAgger's label bound, as on Reacher equal to tau.
     tau_safe: 0.5
     # Beyond the paper: a state far from D is unsafe (src/core/novelty.rs). The prior must
-    # exceed tau / k = 0.25 to hand a novel state to the expert at all. 8 episodes of seed 0:
-    # without it (std 0) the novice fell in all 7 after the first; std 0.5 with length 1.0
-    # fell in 4; with length 0.5 in none (mean return 3218, expert 3237).
-    novelty_std: 0.5
+    # exceed tau / k = 0.25 to hand a novel state to the expert at all. 5 seeds x 30 episodes
+    # (docs/RESULTS.md): std 1.0 gave 96.6k of the expert's 97.2k with 28.9% of DAgger's
+    # queries and 1 fall in 150 episodes; std 0.5 gave 94.5k, 11.8% and 7 falls; 0 (the
+    # paper's gate) 31.3k and 138 falls. Length 0.5: with 1.0 the novice fell in 4 of 8
+    # episodes of seed 0, with 0.5 in none.
+    novelty_std: 1.0
     novelty_length: 0.5
     seed: 0
     min_samples: 10
