@@ -729,19 +729,17 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     let wait = settings.startup_wait;
     if !wait.is_zero() {
         let t0 = Instant::now();
-        while expert_sub.get_publisher_count(&node) == 0 && t0.elapsed() < wait {
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-        if expert_sub.get_publisher_count(&node) == 0 {
-            log::warn!(
-                "no publisher on {expert_topic} matched within {:.1} s; announcing anyway (the expert's first commands may be missed)",
-                wait.as_secs_f64()
-            );
-        } else {
-            log::info!(
+        // Event-driven (the spinner feeds it); polling get_publisher_count logs an ERROR while
+        // the node does not know its own reader yet.
+        match tokio::time::timeout(wait, expert_sub.wait_for_publisher(&node)).await {
+            Ok(()) => log::info!(
                 "expert publisher on {expert_topic} matched after {:.2} s",
                 t0.elapsed().as_secs_f64()
-            );
+            ),
+            Err(_) => log::warn!(
+                "no publisher on {expert_topic} matched within {:.1} s; announcing anyway (the expert's first commands may be missed)",
+                wait.as_secs_f64()
+            ),
         }
     }
     publish_status(
