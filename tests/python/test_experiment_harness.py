@@ -51,3 +51,27 @@ def test_reduced_experiment_and_report(isolated_dds, tmp_path: Path) -> None:
     again = _run(out)
     assert again.returncode == 0
     assert again.stdout.count("done before, skipped") == len(GATES) + 1
+
+
+def test_hopper_loop_with_the_shipped_config(isolated_dds, tmp_path: Path) -> None:
+    """Three Hopper episodes through the real nodes with config/hopper.yaml: the GP psi (exact,
+    then sparse past 300 samples) retrains after every episode without stalling the loop, and
+    the run ends clean. (Before the in-loop GP settings, the first retrain on 1000 samples did
+    not finish within 300 s.)"""
+    out = tmp_path / "hopper"
+    r = subprocess.run(
+        [str(ROOT / "launch_scripts" / "demo.sh"), "--no-setup", "--task", "hopper",
+         "--episodes", "3", "--seed", "0", "--out", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [int(x["episode"]) for x in rows] == [0, 1, 2]
+    # No model yet: the expert runs the whole first episode, and does not fall.
+    assert int(rows[0]["length"]) == 1000 and int(rows[0]["queries"]) == 1000
+    # A new model after every episode: each retrain (GP included) finished.
+    assert [int(x["model_version_after"]) for x in rows] == [1, 2, 3]
+    assert all(int(x["fallbacks"]) == 0 for x in rows)
+    log = (out / "arbiter.log").read_text()
+    assert "expert publisher on /expert/command matched after" in log
+    assert " ERROR " not in log, log[-3000:]
