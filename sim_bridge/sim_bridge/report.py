@@ -5,7 +5,7 @@
 RUNS_DIR/<config>/seed-<s>/metrics.csv is one run (one row per episode, sim_bridge.metrics).
 Writes to RUNS_DIR/report/ (or --out): table.md (Table I as Markdown: queries and cumulative
 reward per configuration, mean +- std over seeds, with the expert's own return), fig1_reward.png
-(reward per episode, mean and a min-max band, expert level), fig2_expert_share.png (share of
+(reward per episode, mean and the 25-75% band over seeds, expert level), fig2_expert_share.png (share of
 steps under expert control per episode), summary.json (the same numbers, machine-readable).
 """
 
@@ -85,14 +85,24 @@ def _ordered(configs: dict[str, Config]) -> list[Config]:
     return [configs[n] for n in names]
 
 
+def _quantile(sorted_vals: list[float], q: float) -> float:
+    """Linear-interpolation quantile (numpy's default) of an ascending list."""
+    pos = q * (len(sorted_vals) - 1)
+    i = int(math.floor(pos))
+    j = min(i + 1, len(sorted_vals) - 1)
+    return sorted_vals[i] + (pos - i) * (sorted_vals[j] - sorted_vals[i])
+
+
 def _per_episode(runs: list[Run], attr: str) -> tuple[list[float], list[float], list[float]]:
+    """Per episode: the mean over runs and the band of the middle half of the runs (25th to
+    75th percentile; a min-max band over 15 seeds covers everything and says little)."""
     n = min(len(getattr(r, attr)) for r in runs)
     mean, lo, hi = [], [], []
     for e in range(n):
-        vals = [getattr(r, attr)[e] for r in runs]
+        vals = sorted(getattr(r, attr)[e] for r in runs)
         mean.append(sum(vals) / len(vals))
-        lo.append(min(vals))
-        hi.append(max(vals))
+        lo.append(_quantile(vals, 0.25))
+        hi.append(_quantile(vals, 0.75))
     return mean, lo, hi
 
 
@@ -210,7 +220,7 @@ def plot(configs: dict[str, Config], summary: dict, out: Path) -> list[Path]:
                 ax.set_ylim(4 * e, 0)
                 ax.set_title("zoom: 0 to 4x the expert's cost")
             else:
-                ax.set_title(title + "\n(mean; band = min..max over seeds)")
+                ax.set_title(title + "\n(mean over seeds; band = their middle half, 25-75%)")
             ax.set_xlabel("episode")
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
