@@ -18,6 +18,7 @@ an expert, and "stays expert-like in every episode". So an episode more than 10 
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import threading
@@ -39,6 +40,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile  # noqa: E402
 from sim_bridge.ros_common import QOS_COMMAND, QOS_DECISION
 
 EPISODES = 5
+START_ATTEMPTS = 3
 SEED = 100
 EPISODE_MARGIN = 10.0  # any one episode, against the expert alone on the same seed
 MEAN_MARGIN = 5.0  # the mean over the episodes
@@ -108,6 +110,20 @@ class Listener:
         self.ctx.try_shutdown()
 
 
+def expert_matched(arbiter_log: Path, timeout_s: float = 30.0) -> bool:
+    """Whether the arbiter logged that it matched the expert's publisher (it logs that, or that
+    it gave up, after at most its startup_wait_ms, 5 s)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        text = arbiter_log.read_text(errors="replace") if arbiter_log.exists() else ""
+        if "expert publisher on" in text:
+            return True
+        if "announcing anyway" in text:
+            return False
+        time.sleep(0.1)
+    return False
+
+
 def spawn(cmd: list[str], log: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1", RUST_LOG=os.environ.get("RUST_LOG", "info"))
     return subprocess.Popen([str(c) for c in cmd], stdout=log.open("w"), stderr=subprocess.STDOUT,
@@ -140,13 +156,22 @@ def loop(isolated_dds, tmp_path: Path):
         common += ["--params-file", str(PARAMS)]
     ros = [*common, "-p", "mode:=lockstep", "-p", "seed:=0", "-p", "obs_dim:=10", "-p", "act_dim:=2"]
     record = tmp_path / "record"
-    record.mkdir()
-    procs = [
-        spawn([BAGGER, "arbiter", "--record-dir", record, *ros], tmp_path / "arbiter.log"),
-        spawn([BAGGER, "novice", *common], tmp_path / "novice.log"),
-        spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "reacher",
-               "--ros-args", "-r", f"__ns:={NS}"], tmp_path / "expert.log"),
-    ]
+    for attempt in range(1, START_ATTEMPTS + 1):
+        record.mkdir()
+        procs = [
+            spawn([BAGGER, "arbiter", "--record-dir", record, *ros], tmp_path / "arbiter.log"),
+            spawn([BAGGER, "novice", *common], tmp_path / "novice.log"),
+            spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "reacher",
+                   "--ros-args", "-r", f"__ns:={NS}"], tmp_path / "expert.log"),
+        ]
+        if expert_matched(tmp_path / "arbiter.log") or attempt == START_ATTEMPTS:
+            break
+        # RustDDS <-> Fast DDS discovery can miss under load and not recover by waiting
+        # (tests/python/ros_harness.py); a fresh start of the participants does.
+        print(f"[e2e] start {attempt}: the arbiter never matched the expert; restarting the nodes")
+        for p in procs:
+            stop(p)
+        shutil.rmtree(record, ignore_errors=True)
     listener = Listener()
     try:
         yield tmp_path, record, listener, procs
