@@ -124,9 +124,42 @@ spawn() { # NAME CMD... : start CMD in the background, its output in $OUT/NAME.l
 ROS=(--ros-args --params-file "$PARAMS" -p "mode:=$MODE" -p "seed:=$SEED"
      -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM")
 echo "[demo] $TASK, $EPISODES episodes, $MODE; run directory $OUT"
-spawn arbiter "$BAGGER" arbiter --record-dir "$OUT/record" "${ROS[@]}" "${EXTRA[@]}"
-spawn novice "$BAGGER" novice --ros-args --params-file "$PARAMS"
-spawn expert "$PY" -m sim_bridge expert --task "$TASK"
+
+start_nodes() {
+    spawn arbiter "$BAGGER" arbiter --record-dir "$OUT/record" "${ROS[@]}" "${EXTRA[@]}"
+    spawn novice "$BAGGER" novice --ros-args --params-file "$PARAMS"
+    spawn expert "$PY" -m sim_bridge expert --task "$TASK"
+}
+
+# 0 once the arbiter is up having matched the expert's publisher (or with startup_wait_ms 0, or
+# if it died: reported at the end); 1 if it announced that it never matched it.
+arbiter_matched_expert() {
+    local log="$OUT/arbiter.log"
+    for _ in $(seq 600); do
+        grep -q "announcing anyway" "$log" 2>/dev/null && return 1
+        grep -q " up: " "$log" 2>/dev/null && return 0
+        kill -0 "${PIDS[0]}" 2>/dev/null || return 0
+        sleep 0.05
+    done
+    return 0
+}
+
+# RustDDS <-> Fast DDS discovery can miss under load and not recover by waiting; a fresh start
+# of the participants does. At most 3 starts.
+start_nodes
+for attempt in 1 2; do
+    arbiter_matched_expert && break
+    echo "[demo] start $attempt: the arbiter never matched the expert's publisher; restarting the nodes" >&2
+    cleanup
+    trap cleanup EXIT
+    trap 'echo "[demo] interrupted" >&2; exit 130' INT TERM
+    PIDS=()
+    NAMES=()
+    for n in arbiter novice expert; do mv "$OUT/$n.log" "$OUT/$n.start$attempt.log"; done
+    rm -rf "$OUT/record"
+    mkdir -p "$OUT/record"
+    start_nodes
+done
 
 SIM=("$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode "$MODE" --seed "$SEED"
      --csv "$OUT/metrics.csv")
