@@ -88,8 +88,13 @@ done
 cat >"$OUT/experiment.json" <<EOF2
 {"task": "$TASK", "gates": "$GATES", "seeds": $SEEDS, "episodes": $EPISODES,
  "extra_ros_args": "${EXTRA[*]+"${EXTRA[*]}"}", "machine": "$(nproc) cores, $(uname -srm)",
+ "commit": "$(git -C "$ROOT" rev-parse --short HEAD 2>/dev/null || echo unknown)",
  "started": "$(date -u +%Y-%m-%dT%H:%M:%SZ)"}
 EOF2
+# experiment.json describes the latest invocation; every invocation (a resumed or extended
+# experiment has several) is kept, one line each, in invocations.jsonl.
+tr -d '\n' <"$OUT/experiment.json" >>"$OUT/invocations.jsonl"
+echo >>"$OUT/invocations.jsonl"
 
 run_one() { # NAME SEED ARGS...
     local name="$1" seed="$2"; shift 2
@@ -101,6 +106,7 @@ run_one() { # NAME SEED ARGS...
     rm -rf "$dir"
     mkdir -p "$dir"
     printf '%s\n' "$*" >"$dir/arbiter_args.txt"
+    { git -C "$ROOT" rev-parse --short HEAD 2>/dev/null || echo unknown; } >"$dir/commit.txt"
     local t0; t0=$(date +%s)
     # Episode e of seed s is reset with seed 100000 s + e: every gate sees the same targets.
     if "$ROOT/launch_scripts/demo.sh" --no-setup --task "$TASK" --episodes "$EPISODES" \

@@ -51,6 +51,10 @@ def test_reduced_experiment_and_report(isolated_dds, tmp_path: Path) -> None:
     again = _run(out)
     assert again.returncode == 0
     assert again.stdout.count("done before, skipped") == len(GATES) + 1
+    # Each invocation is kept; each run says which commit made it.
+    calls = [json.loads(line) for line in (out / "invocations.jsonl").read_text().splitlines()]
+    assert len(calls) == 2 and all(c["task"] == "reacher" and c["commit"] for c in calls)
+    assert (out / "dagger" / "seed-0" / "commit.txt").read_text().strip()
 
 
 def test_hopper_loop_with_the_shipped_config(isolated_dds, tmp_path: Path) -> None:
