@@ -12,7 +12,9 @@ Usage: launch_scripts/experiment.sh [options] [-- ARBITER_ROS_ARGS...]
 
 For each gate G and seed s, runs launch_scripts/demo.sh (lockstep, isolated namespace) into
 OUT/G/seed-s/ and marks it done; finished runs are not redone, so an interrupted experiment
-resumes where it stopped. Then writes OUT/report/ (Table I as Markdown, figures as PNG) with
+resumes where it stopped. Each run directory holds metrics.csv, the MCAP, arbiter_args.txt and
+commit.txt; OUT/experiment.json describes the latest invocation, OUT/invocations.jsonl all of
+them. Then writes OUT/report/ (Table I as Markdown, figures as PNG) with
 `python -m sim_bridge.report OUT`.
 
 Options:
