@@ -165,6 +165,51 @@ fn record(dir: &Path, model: &Model, with_inputs: bool) -> Vec<Outcome> {
     outs
 }
 
+/// Replays the arbiter's recording of 240 steps (with `record_inputs` and `record_decisions`)
+/// with the gate it ran and `model`; checks that every step is in it and that every recorded
+/// Decision is reproduced bit for bit.
+fn replay_recording(
+    bag: &Path,
+    model: &Model,
+) -> (
+    bagger::replay::load::Loaded,
+    Vec<bagger::replay::engine::Replayed>,
+    bagger::replay::engine::Summary,
+) {
+    let loaded = load_bags(&[bag.to_path_buf()], &BagOptions::default(), &mut |_| {}).unwrap();
+    assert_eq!(
+        loaded.steps.len(),
+        240,
+        "every step, not only the queried ones"
+    );
+    assert_eq!(loaded.recorded.len(), 240);
+    let gate = build_gate(&GateConfig {
+        tau: TAU,
+        seed: SEED,
+        ..GateConfig::default()
+    })
+    .unwrap();
+    let r = replay(
+        gate.as_ref(),
+        Some(model),
+        &loaded.steps,
+        NoviceSource::Auto,
+        true,
+        &mut |_| {},
+    );
+    let s = summarize(
+        gate.as_ref(),
+        TAU,
+        SEED,
+        &loaded.steps,
+        &r,
+        &loaded.recorded,
+    );
+    assert_eq!(s.recorded_compared, 240);
+    assert_eq!(s.recorded_identical, 240, "{:?}", s.first_difference);
+    (loaded, r, s)
+}
+
 #[test]
 fn full_recording_reproduces_every_decision() {
     let dir = tempfile::tempdir().unwrap();
@@ -181,33 +226,7 @@ fn full_recording_reproduces_every_decision() {
         "a rejected novice"
     );
 
-    let loaded = load_bags(&[bag], &BagOptions::default(), &mut |_| {}).unwrap();
-    assert_eq!(loaded.steps.len(), 240);
-    assert_eq!(loaded.recorded.len(), 240);
-    let gate = build_gate(&GateConfig {
-        tau: TAU,
-        seed: SEED,
-        ..GateConfig::default()
-    })
-    .unwrap();
-    let r = replay(
-        gate.as_ref(),
-        Some(&model),
-        &loaded.steps,
-        NoviceSource::Auto,
-        true,
-        &mut |_| {},
-    );
-    let s = summarize(
-        gate.as_ref(),
-        TAU,
-        SEED,
-        &loaded.steps,
-        &r,
-        &loaded.recorded,
-    );
-    assert_eq!(s.recorded_compared, 240);
-    assert_eq!(s.recorded_identical, 240, "{:?}", s.first_difference);
+    let (loaded, _, s) = replay_recording(&bag, &model);
     assert_eq!(s.queries, outs.iter().filter(|o| o.query.is_some()).count());
     assert_eq!(s.fallback, count(Source::Fallback));
 
@@ -430,37 +449,7 @@ fn node_recorder_with_record_inputs_reproduces_every_decision() {
         count(Source::Novice) > 10 && count(Source::Expert) > 10 && count(Source::Fallback) > 0
     );
 
-    let loaded = load_bags(&[bag], &BagOptions::default(), &mut |_| {}).unwrap();
-    assert_eq!(
-        loaded.steps.len(),
-        240,
-        "every step, not only the queried ones"
-    );
-    assert_eq!(loaded.recorded.len(), 240);
-    let gate = build_gate(&GateConfig {
-        tau: TAU,
-        seed: SEED,
-        ..GateConfig::default()
-    })
-    .unwrap();
-    let r = replay(
-        gate.as_ref(),
-        Some(&model),
-        &loaded.steps,
-        NoviceSource::Auto,
-        true,
-        &mut |_| {},
-    );
-    let s = summarize(
-        gate.as_ref(),
-        TAU,
-        SEED,
-        &loaded.steps,
-        &r,
-        &loaded.recorded,
-    );
-    assert_eq!(s.recorded_compared, 240);
-    assert_eq!(s.recorded_identical, 240, "{:?}", s.first_difference);
+    let (loaded, r, _) = replay_recording(&bag, &model);
     // Step by step against what the arbiter decided in process.
     let by_key: std::collections::HashMap<(u32, u32), &Outcome> = outs
         .iter()
