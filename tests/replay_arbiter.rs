@@ -165,6 +165,41 @@ fn record(dir: &Path, model: &Model, with_inputs: bool) -> Vec<Outcome> {
     outs
 }
 
+/// Replays `loaded` with the BAgger gate at `TAU` and `seed` and `model`, and compares it with
+/// the recorded Decisions.
+fn replay_seeded(
+    loaded: &bagger::replay::load::Loaded,
+    model: &Model,
+    seed: u64,
+) -> (
+    Vec<bagger::replay::engine::Replayed>,
+    bagger::replay::engine::Summary,
+) {
+    let gate = build_gate(&GateConfig {
+        tau: TAU,
+        seed,
+        ..GateConfig::default()
+    })
+    .unwrap();
+    let r = replay(
+        gate.as_ref(),
+        Some(model),
+        &loaded.steps,
+        NoviceSource::Auto,
+        true,
+        &mut |_| {},
+    );
+    let s = summarize(
+        gate.as_ref(),
+        TAU,
+        seed,
+        &loaded.steps,
+        &r,
+        &loaded.recorded,
+    );
+    (r, s)
+}
+
 /// Replays the arbiter's recording of 240 steps (with `record_inputs` and `record_decisions`)
 /// with the gate it ran and `model`; checks that every step is in it and that every recorded
 /// Decision is reproduced bit for bit.
@@ -183,28 +218,7 @@ fn replay_recording(
         "every step, not only the queried ones"
     );
     assert_eq!(loaded.recorded.len(), 240);
-    let gate = build_gate(&GateConfig {
-        tau: TAU,
-        seed: SEED,
-        ..GateConfig::default()
-    })
-    .unwrap();
-    let r = replay(
-        gate.as_ref(),
-        Some(model),
-        &loaded.steps,
-        NoviceSource::Auto,
-        true,
-        &mut |_| {},
-    );
-    let s = summarize(
-        gate.as_ref(),
-        TAU,
-        SEED,
-        &loaded.steps,
-        &r,
-        &loaded.recorded,
-    );
+    let (r, s) = replay_seeded(&loaded, model, SEED);
     assert_eq!(s.recorded_compared, 240);
     assert_eq!(s.recorded_identical, 240, "{:?}", s.first_difference);
     (loaded, r, s)
@@ -231,28 +245,7 @@ fn full_recording_reproduces_every_decision() {
     assert_eq!(s.fallback, count(Source::Fallback));
 
     // Another seed gives other dropout masks, and the check notices.
-    let other = build_gate(&GateConfig {
-        tau: TAU,
-        seed: SEED + 1,
-        ..GateConfig::default()
-    })
-    .unwrap();
-    let r2 = replay(
-        other.as_ref(),
-        Some(&model),
-        &loaded.steps,
-        NoviceSource::Auto,
-        true,
-        &mut |_| {},
-    );
-    let s2 = summarize(
-        other.as_ref(),
-        TAU,
-        SEED + 1,
-        &loaded.steps,
-        &r2,
-        &loaded.recorded,
-    );
+    let (_, s2) = replay_seeded(&loaded, &model, SEED + 1);
     assert!(s2.recorded_identical < 240 && s2.first_difference.is_some());
 }
 
@@ -266,28 +259,7 @@ fn queries_only_recording_reproduces_the_queried_decisions() {
     assert!(queries > 20, "{queries}");
     let loaded = load_bags(&[bag], &BagOptions::default(), &mut |_| {}).unwrap();
     assert_eq!(loaded.steps.len(), queries, "the queries are the steps");
-    let gate = build_gate(&GateConfig {
-        tau: TAU,
-        seed: SEED,
-        ..GateConfig::default()
-    })
-    .unwrap();
-    let r = replay(
-        gate.as_ref(),
-        Some(&model),
-        &loaded.steps,
-        NoviceSource::Auto,
-        true,
-        &mut |_| {},
-    );
-    let s = summarize(
-        gate.as_ref(),
-        TAU,
-        SEED,
-        &loaded.steps,
-        &r,
-        &loaded.recorded,
-    );
+    let (r, s) = replay_seeded(&loaded, &model, SEED);
     assert_eq!(s.recorded_compared, queries);
     // A QueriedSample keeps only a valid novice command, so where the arbiter rejected one
     // (reason novice_nonfinite) the replay sees none (novice_missing); all else is identical.
