@@ -186,13 +186,7 @@ fn main() -> std::io::Result<()> {
     }
     // The arbiter's in-loop GP (`gp_*` parameter defaults, config/hopper.yaml): fewer inducing
     // points, hyperparameters on 300 samples, one L-BFGS start of at most 100 iterations.
-    let lp = GpConfig {
-        inducing: 256,
-        hyper_subset: 300,
-        restarts: 0,
-        max_iter: 100,
-        ..GpConfig::default()
-    };
+    let lp = GpConfig::in_loop();
     for &n in &sparse {
         let xn = x.columns(0, n).clone_owned();
         let t0 = Instant::now();

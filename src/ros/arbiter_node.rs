@@ -73,6 +73,7 @@ pub const NODE_NAME: &str = "bagger_arbiter";
 /// The arbiter's declared parameters.
 pub fn param_specs() -> Vec<ParamSpec> {
     use ParameterValue as P;
+    let loop_gp = crate::core::predictor::GpConfig::in_loop();
     let s = |name, default, description, runtime| ParamSpec {
         name,
         default,
@@ -253,31 +254,31 @@ pub fn param_specs() -> Vec<ParamSpec> {
         ),
         s(
             "gp_exact_max",
-            P::Integer(300),
+            P::Integer(loop_gp.exact_max as i64),
             "predictor gp: largest D fitted by the exact GP; above it the sparse GP",
             false,
         ),
         s(
             "gp_inducing",
-            P::Integer(256),
+            P::Integer(loop_gp.inducing as i64),
             "predictor gp: inducing points of the sparse GP",
             false,
         ),
         s(
             "gp_hyper_subset",
-            P::Integer(300),
+            P::Integer(loop_gp.hyper_subset as i64),
             "predictor gp: random share of D the sparse GP fits its hyperparameters on",
             false,
         ),
         s(
             "gp_restarts",
-            P::Integer(0),
+            P::Integer(loop_gp.restarts as i64),
             "predictor gp: random restarts of the hyperparameter search",
             false,
         ),
         s(
             "gp_max_iter",
-            P::Integer(100),
+            P::Integer(loop_gp.max_iter as i64),
             "predictor gp: L-BFGS iterations of the hyperparameter search",
             false,
         ),
@@ -426,7 +427,7 @@ fn learner_config(
                 hyper_subset: p.usize("gp_hyper_subset")?,
                 restarts: p.usize("gp_restarts")?,
                 max_iter: p.usize("gp_max_iter")?,
-                ..GpConfig::default()
+                ..GpConfig::in_loop()
             };
             gp.check().map_err(|e| RosError::Config(e.to_string()))?;
             PredictorConfig::Gp(gp)

@@ -89,6 +89,20 @@ impl Default for GpConfig {
 }
 
 impl GpConfig {
+    /// The settings for retraining between episodes of a running loop (the arbiter's `gp_*`
+    /// parameter defaults): exact up to 300 samples, then sparse with 256 inducing points and
+    /// hyperparameters from one L-BFGS start (at most 100 iterations) on 300 samples.
+    pub fn in_loop() -> Self {
+        GpConfig {
+            exact_max: 300,
+            inducing: 256,
+            hyper_subset: 300,
+            restarts: 0,
+            max_iter: 100,
+            ..GpConfig::default()
+        }
+    }
+
     pub fn check(&self) -> Result<(), PredictorError> {
         let bad = |what: &str| Err(PredictorError::Config(format!("GP: {what}")));
         if !(self.bounds.0 > 0.0 && self.bounds.1 > self.bounds.0) {
