@@ -73,6 +73,8 @@ fn record(dir: &Path, model: &Model, with_inputs: bool) -> Vec<Outcome> {
         seed: SEED,
         tau: TAU,
         early_buffer: 8,
+        step_deadline: None,
+        step_window: 1000,
     };
     let gate = build_gate(&GateConfig {
         tau: TAU,
@@ -323,6 +325,8 @@ fn node_recorder_with_record_inputs_reproduces_every_decision() {
         seed: SEED,
         tau: TAU,
         early_buffer: 8,
+        step_deadline: None,
+        step_window: 1000,
     };
     let mut arb = Arbiter::new(cfg, gate);
     arb.set_model(Some(Arc::new(model.clone())));

@@ -56,26 +56,31 @@ impl Mode {
 }
 
 /// What acts when neither the novice nor the expert may.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Fallback {
-    /// The zero action (moved into the bounds).
+    /// The zero action (moved into the bounds): zero torque for a torque-controlled arm.
     Zero,
     /// The last command sent in this episode (zero at its start).
     Hold,
+    /// A configured command (the `safe_command` parameter), inside the bounds.
+    Safe(Vec<f64>),
 }
 
 impl Fallback {
-    pub fn parse(s: &str) -> Option<Fallback> {
+    /// `zero`, `hold`, or `safe_command` with the configured command.
+    pub fn parse(s: &str, safe_command: &[f64]) -> Option<Fallback> {
         match s {
             "zero" => Some(Fallback::Zero),
             "hold" => Some(Fallback::Hold),
+            "safe_command" => Some(Fallback::Safe(safe_command.to_vec())),
             _ => None,
         }
     }
-    pub fn as_str(self) -> &'static str {
+    pub fn as_str(&self) -> &'static str {
         match self {
             Fallback::Zero => "zero",
             Fallback::Hold => "hold",
+            Fallback::Safe(_) => "safe_command",
         }
     }
 }
@@ -95,6 +100,13 @@ pub struct ArbiterConfig {
     pub tau: f64,
     /// Commands kept while waiting for their observation, per source.
     pub early_buffer: usize,
+    /// Real time: the latest a step is decided after its observation arrived (one control
+    /// period less the transit back to the robot); waits for the novice and the expert end there
+    /// too. `None` in lockstep, where the timeouts alone apply.
+    pub step_deadline: Option<Duration>,
+    /// Steps ahead of the last one an observation of the same episode may be: one further ahead
+    /// is refused as implausible (a glitched step number).
+    pub step_window: u32,
 }
 
 /// One step's result, to be sent in this order: `command`, then (recorded and synced) `query`,
@@ -591,8 +603,9 @@ impl Arbiter {
                     Slot::Rejected(prob) => format!("expert_{}", prob.as_str()),
                     _ => "expert_missing".to_owned(),
                 };
-                let data = match self.cfg.fallback {
+                let data = match &self.cfg.fallback {
                     Fallback::Zero => self.cfg.bounds.zero(),
+                    Fallback::Safe(c) => c.clone(),
                     Fallback::Hold => match &self.last_command {
                         Some((e, c)) if *e == p.id.0 => c.clone(),
                         _ => self.cfg.bounds.zero(),

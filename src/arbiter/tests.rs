@@ -32,6 +32,8 @@ fn cfg() -> ArbiterConfig {
         seed: SEED,
         tau: 0.15,
         early_buffer: 8,
+        step_deadline: None,
+        step_window: 1000,
     }
 }
 
@@ -268,10 +270,11 @@ fn novice_killed_mid_episode() {
 
 #[test]
 fn expert_silent_and_both_silent_fall_back() {
-    for fallback in [Fallback::Hold, Fallback::Zero] {
+    let safe = vec![0.25; ACT];
+    for fallback in [Fallback::Hold, Fallback::Zero, Fallback::Safe(safe.clone())] {
         let m = model(1);
         let mut c = cfg();
-        c.fallback = fallback;
+        c.fallback = fallback.clone();
         let mut arb = Arbiter::new(c, bagger(-1.0)); // the novice never acts
         arb.set_model(Some(m.clone()));
         let mut log = Log::default();
@@ -296,9 +299,10 @@ fn expert_silent_and_both_silent_fall_back() {
             assert_eq!(o.source(), Some(Source::Fallback), "{k}");
             assert_eq!(o.decision.reason, "expert_missing");
             assert!(o.query.is_none());
-            match fallback {
+            match &fallback {
                 Fallback::Hold => assert_eq!(o.command.data, last_expert),
                 Fallback::Zero => assert_eq!(o.command.data, vec![0.0; ACT]),
+                Fallback::Safe(c) => assert_eq!(&o.command.data, c),
             }
         }
         assert_eq!(arb.counters().fallback, 8);

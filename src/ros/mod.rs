@@ -8,6 +8,7 @@
 //! docs/ARCHITECTURE.md; [`qos`] has them as code.
 
 pub mod arbiter_node;
+pub mod arbiter_params;
 pub mod args;
 pub mod diagnostics;
 pub mod novice_node;
