@@ -157,6 +157,9 @@ pub enum Source {
     Novice,
     Expert,
     Fallback,
+    /// No command was sent: the observation was refused (a duplicate, a stale or implausible
+    /// step, an unknown episode); the Decision's reason says which.
+    Refused,
 }
 
 impl Source {
@@ -165,6 +168,7 @@ impl Source {
             Source::Novice => Decision::SOURCE_NOVICE,
             Source::Expert => Decision::SOURCE_EXPERT,
             Source::Fallback => Decision::SOURCE_FALLBACK,
+            Source::Refused => Decision::SOURCE_REFUSED,
         }
     }
 
@@ -173,6 +177,7 @@ impl Source {
             Decision::SOURCE_NOVICE => Some(Source::Novice),
             Decision::SOURCE_EXPERT => Some(Source::Expert),
             Decision::SOURCE_FALLBACK => Some(Source::Fallback),
+            Decision::SOURCE_REFUSED => Some(Source::Refused),
             _ => None,
         }
     }
@@ -182,6 +187,7 @@ impl Source {
             Source::Novice => "NOVICE",
             Source::Expert => "EXPERT",
             Source::Fallback => "FALLBACK",
+            Source::Refused => "REFUSED",
         }
     }
 }
@@ -205,6 +211,7 @@ impl Decision {
     pub const SOURCE_NOVICE: u8 = 0;
     pub const SOURCE_EXPERT: u8 = 1;
     pub const SOURCE_FALLBACK: u8 = 2;
+    pub const SOURCE_REFUSED: u8 = 3;
 }
 bagger_msg!(
     Decision,
@@ -261,6 +268,8 @@ pub struct ArbiterStatus {
     pub gate: String,
     pub predictor: String,
     pub recording_ok: bool,
+    pub labels_unrecorded: u64,
+    pub observations_refused: u64,
 }
 bagger_msg!(
     ArbiterStatus,
@@ -275,6 +284,8 @@ bagger_msg!(
         ("string", "gate"),
         ("string", "predictor"),
         ("bool", "recording_ok"),
+        ("uint64", "labels_unrecorded"),
+        ("uint64", "observations_refused"),
     ]
 );
 

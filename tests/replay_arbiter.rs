@@ -337,6 +337,7 @@ fn node_recorder_with_record_inputs_reproduces_every_decision() {
             observation: "/observation".into(),
             novice: "/novice/command".into(),
             expert: "/expert/command".into(),
+            episode: "/episode".into(),
         },
         true,
         true,

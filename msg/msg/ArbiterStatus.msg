@@ -10,3 +10,8 @@ float64 last_retrain_s
 string gate
 string predictor
 bool recording_ok
+# Expert labels the gate wanted but that could not be recorded (disk full, read-only): not
+# acknowledged as queries and not added to D, so the bag and D agree. Since the node started.
+uint64 labels_unrecorded
+# Observations refused (duplicate, stale, implausible step, unknown episode), since the node started.
+uint64 observations_refused

@@ -2,6 +2,8 @@
 uint8 SOURCE_NOVICE=0
 uint8 SOURCE_EXPERT=1
 uint8 SOURCE_FALLBACK=2
+# No command was sent for this observation: it was refused (reason obs_rejected_*).
+uint8 SOURCE_REFUSED=3
 
 std_msgs/Header header
 uint32 episode

@@ -109,11 +109,12 @@ pub struct ArbiterConfig {
     pub step_window: u32,
 }
 
-/// One step's result, to be sent in this order: `command`, then (recorded and synced) `query`,
-/// then `decision`.
+/// One observation's result, to be sent in this order: `command`, then (recorded and synced)
+/// `query`, then `decision`. A refused observation has no command (its Decision's source is
+/// REFUSED and its reason `obs_rejected_*`).
 #[derive(Debug, Clone)]
 pub struct Outcome {
-    pub command: Command,
+    pub command: Option<Command>,
     pub decision: Decision,
     pub query: Option<QueriedSample>,
     /// Time from the observation's arrival to this outcome.
@@ -140,6 +141,10 @@ pub struct Counters {
     pub rejected: BTreeMap<String, u64>,
     pub duplicate_observations: u64,
     pub out_of_order_observations: u64,
+    /// Observations refused, all reasons (duplicates and out-of-order ones included).
+    pub refused_observations: u64,
+    /// Steps never observed: gaps in an episode's step numbers.
+    pub skipped_steps: u64,
     pub stale_commands: u64,
     pub duplicate_commands: u64,
     pub early_commands_dropped: u64,
@@ -216,6 +221,37 @@ pub struct Arbiter {
     counters: Counters,
     episode: EpisodeStats,
     episode_id: Option<u32>,
+    /// The episode of the last START event: its observations are expected.
+    started: Option<u32>,
+    /// The episode of the last END event.
+    ended: Option<u32>,
+}
+
+/// Why an observation was refused (the Decision's reason is `obs_rejected_<this>`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// The step being decided, or the one just decided, again.
+    Duplicate,
+    /// A step of the current episode before the last one.
+    Stale,
+    /// More than `step_window` steps past the last one (a glitched step number).
+    OutOfWindow,
+    /// An episode that ended already.
+    StaleEpisode,
+    /// A later episode that has not started (no START event, and not the next one's first steps).
+    UnknownEpisode,
+}
+
+impl Refusal {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Refusal::Duplicate => "duplicate",
+            Refusal::Stale => "stale",
+            Refusal::OutOfWindow => "out_of_window",
+            Refusal::StaleEpisode => "stale_episode",
+            Refusal::UnknownEpisode => "unknown_episode",
+        }
+    }
 }
 
 impl Arbiter {
@@ -232,6 +268,8 @@ impl Arbiter {
             counters: Counters::default(),
             episode: EpisodeStats::default(),
             episode_id: None,
+            started: None,
+            ended: None,
         }
     }
 
@@ -271,14 +309,25 @@ impl Arbiter {
         self.pending.as_ref().map(|p| p.id)
     }
 
+    /// The waits for the novice and the expert: the timeouts, cut at the step deadline in
+    /// real time.
+    fn waits(&self) -> (Duration, Duration) {
+        let cap = self.cfg.step_deadline.unwrap_or(Duration::MAX);
+        (
+            self.cfg.novice_timeout.min(cap),
+            self.cfg.expert_timeout.min(cap),
+        )
+    }
+
     /// When [`poll`](Self::poll) next has something to do.
     pub fn next_deadline(&self) -> Option<Instant> {
         let p = self.pending.as_ref()?;
-        let novice_wait = p.model.is_some() && p.obs_problem.is_none() && !p.novice.resolved();
-        if novice_wait && p.decided.is_none() {
-            Some(p.opened + self.cfg.novice_timeout)
+        let (novice_wait, expert_wait) = self.waits();
+        let waits_novice = p.model.is_some() && p.obs_problem.is_none() && !p.novice.resolved();
+        if waits_novice && p.decided.is_none() {
+            Some(p.opened + novice_wait)
         } else {
-            Some(p.opened + self.cfg.expert_timeout)
+            Some(p.opened + expert_wait)
         }
     }
 
@@ -298,12 +347,14 @@ impl Arbiter {
         }
         self.early_novice.retain(|k, _| k.0 >= episode);
         self.early_expert.retain(|k, _| k.0 >= episode);
+        self.started = Some(episode);
         out
     }
 
     /// An episode ended: closes its open step and returns its numbers.
     pub fn end_episode(&mut self, episode: u32, now: Instant) -> (Vec<Outcome>, EpisodeStats) {
         let mut out = Vec::new();
+        self.ended = Some(episode);
         if self.pending.as_ref().is_some_and(|p| p.id.0 == episode) {
             out.extend(self.finish_pending(now, true));
         }
@@ -320,25 +371,18 @@ impl Arbiter {
     pub fn on_observation(&mut self, obs: Observation, now: Instant) -> Vec<Outcome> {
         let id = (obs.episode, obs.step);
         let mut out = Vec::new();
-        if let Some(last) = self.last_done {
-            if id == last {
-                self.counters.duplicate_observations += 1;
-                return out;
-            }
-            if id < last {
-                self.counters.out_of_order_observations += 1;
-                return out;
+        if let Some(why) = self.refusal(id) {
+            out.push(self.refuse(&obs, why));
+            return out;
+        }
+        // The last step seen of this episode: a gap after it is steps never observed.
+        let last_seen = self.pending.as_ref().map(|p| p.id).or(self.last_done);
+        if let Some((e, s)) = last_seen {
+            if e == id.0 && id.1 > s + 1 {
+                self.counters.skipped_steps += u64::from(id.1 - s - 1);
             }
         }
-        if let Some(p) = &self.pending {
-            if id == p.id {
-                self.counters.duplicate_observations += 1;
-                return out;
-            }
-            if id < p.id {
-                self.counters.out_of_order_observations += 1;
-                return out;
-            }
+        if self.pending.is_some() {
             // A newer step: the open one is due now.
             out.extend(self.finish_pending(now, true));
         }
@@ -380,6 +424,79 @@ impl Arbiter {
         }
         out.extend(self.try_finish(now));
         out
+    }
+
+    /// Whether (and why) an observation of step `id` is refused. The reference is the step being
+    /// decided, else the last one decided: a step of its episode must come after it and within
+    /// `step_window` steps of it. A later episode must have started (its START event came), or be
+    /// the next one at one of its first `step_window` steps while the current one has ended (its
+    /// END came; START and observation travel on different topics, so the START may come second)
+    /// or was never announced by a START (a robot that does not send episode events). So a
+    /// glitched episode number in the middle of an announced episode is refused. A refused
+    /// observation changes nothing.
+    fn refusal(&self, id: StepId) -> Option<Refusal> {
+        let window = self.cfg.step_window;
+        let reference = self.pending.as_ref().map(|p| p.id).or(self.last_done);
+        let started = self.started == Some(id.0);
+        let Some((e, s)) = reference else {
+            // Nothing seen yet (or a START reset it): the start of an episode.
+            return (!started && id.1 >= window).then_some(Refusal::OutOfWindow);
+        };
+        if id.0 == e {
+            if id.1 == s {
+                Some(Refusal::Duplicate)
+            } else if id.1 < s {
+                Some(Refusal::Stale)
+            } else if id.1 - s > window {
+                Some(Refusal::OutOfWindow)
+            } else {
+                None
+            }
+        } else if id.0 < e {
+            Some(Refusal::StaleEpisode)
+        } else if started
+            || (id.0 == e.saturating_add(1)
+                && id.1 < window
+                && (self.ended == Some(e) || self.started != Some(e)))
+        {
+            None
+        } else {
+            Some(Refusal::UnknownEpisode)
+        }
+    }
+
+    /// The Decision for a refused observation: no command, nothing else changes.
+    fn refuse(&mut self, obs: &Observation, why: Refusal) -> Outcome {
+        let c = &mut self.counters;
+        c.refused_observations += 1;
+        match why {
+            Refusal::Duplicate => c.duplicate_observations += 1,
+            Refusal::Stale | Refusal::StaleEpisode => c.out_of_order_observations += 1,
+            Refusal::OutOfWindow | Refusal::UnknownEpisode => {}
+        }
+        let reason = format!("obs_rejected_{}", why.as_str());
+        *c.reasons.entry(reason.clone()).or_default() += 1;
+        Outcome {
+            command: None,
+            decision: Decision {
+                header: Header {
+                    stamp: Time::now(),
+                    frame_id: obs.header.frame_id.clone(),
+                },
+                episode: obs.episode,
+                step: obs.step,
+                source: Source::Refused.code(),
+                mu: f64::NAN,
+                sigma: f64::NAN,
+                ucb: f64::NAN,
+                tau: self.cfg.tau,
+                reason,
+                query: false,
+                model_version: self.model_version(),
+            },
+            query: None,
+            latency: Duration::ZERO,
+        }
     }
 
     /// A novice command arrived.
@@ -501,9 +618,10 @@ impl Arbiter {
 
     /// Decides the open step if it can be (or must be, with `force`).
     fn finish_pending(&mut self, now: Instant, force: bool) -> Option<Outcome> {
+        let (novice_wait, expert_wait) = self.waits();
         let p = self.pending.as_mut()?;
-        let novice_expired = force || now >= p.opened + self.cfg.novice_timeout;
-        let expert_expired = force || now >= p.opened + self.cfg.expert_timeout;
+        let novice_expired = force || now >= p.opened + novice_wait;
+        let expert_expired = force || now >= p.opened + expert_wait;
         let expert_done = p.expert.resolved() || expert_expired;
 
         if p.obs_problem.is_some() {
@@ -665,7 +783,7 @@ impl Arbiter {
                 c.expert += 1;
                 self.episode.expert += 1;
             }
-            Source::Fallback => {
+            Source::Fallback | Source::Refused => {
                 c.fallback += 1;
                 self.episode.fallback += 1;
             }
@@ -679,7 +797,7 @@ impl Arbiter {
         self.last_command = Some((p.id.0, command.data.clone()));
 
         Some(Outcome {
-            command,
+            command: Some(command),
             decision,
             query,
             latency: now.saturating_duration_since(p.opened),

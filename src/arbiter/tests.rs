@@ -104,16 +104,30 @@ fn expert_cmd(e: u32, k: u32) -> Command {
     cmd(e, k, 0, expert_action(&state(e, k)))
 }
 
+impl Outcome {
+    fn cmd(&self) -> &Command {
+        self.command.as_ref().expect("an outcome with a command")
+    }
+}
+
 /// Collects outcomes and checks the invariant as they come.
 #[derive(Default)]
 struct Log {
     by_step: BTreeMap<(u32, u32), Vec<Outcome>>,
+    /// Decisions of refused observations (no command).
+    refused: Vec<Outcome>,
 }
 
 impl Log {
     fn add(&mut self, outs: impl IntoIterator<Item = Outcome>) {
         for o in outs {
-            let c = &o.command;
+            let Some(c) = &o.command else {
+                assert_eq!(o.source(), Some(Source::Refused), "{o:?}");
+                assert!(o.decision.reason.starts_with("obs_rejected_"), "{o:?}");
+                assert!(!o.decision.query && o.query.is_none());
+                self.refused.push(o);
+                continue;
+            };
             assert_eq!(c.data.len(), ACT, "{o:?}");
             assert!(
                 c.data
@@ -156,7 +170,11 @@ fn bagger(tau: f64) -> Box<dyn Gate> {
 /// Runs `n` lockstep steps of episode `e` with a cooperative novice and expert, using the
 /// given clock; returns the log.
 fn run_steps(arb: &mut Arbiter, e: u32, n: u32, t0: Instant, log: &mut Log) {
-    for k in 0..n {
+    run_steps_from(arb, e, 0, n, t0, log);
+}
+
+fn run_steps_from(arb: &mut Arbiter, e: u32, from: u32, to: u32, t0: Instant, log: &mut Log) {
+    for k in from..to {
         let now = t0 + Duration::from_millis(k as u64);
         log.add(arb.on_observation(obs(e, k), now));
         if let Some(m) = arb.model().cloned() {
@@ -180,7 +198,7 @@ fn no_model_everything_goes_to_the_expert_and_is_queried() {
         assert_eq!(o.source(), Some(Source::Expert));
         assert_eq!(o.decision.reason, "no_model");
         assert!(o.query.is_some());
-        assert_eq!(o.command.data, expert_action(&state(0, k)));
+        assert_eq!(o.cmd().data, expert_action(&state(0, k)));
         // With no model the novice is not waited for: decided as soon as the expert came.
         assert_eq!(o.latency, Duration::ZERO);
     }
@@ -217,8 +235,8 @@ fn decisions_follow_the_ucb_rule() {
             assert_eq!(o.source(), Some(Source::Novice), "step {k}");
             assert_eq!(o.decision.reason, "ucb_within_tau");
             assert!(o.query.is_none());
-            assert_eq!(o.command.model_version, 3);
-            assert_eq!(o.command.data, m.novice.act(&state(9, k)));
+            assert_eq!(o.cmd().model_version, 3);
+            assert_eq!(o.cmd().data, m.novice.act(&state(9, k)));
         } else {
             exp += 1;
             assert_eq!(o.source(), Some(Source::Expert), "step {k}");
@@ -262,7 +280,7 @@ fn novice_killed_mid_episode() {
         } else {
             assert_eq!(o.source(), Some(Source::Expert));
             assert_eq!(o.decision.reason, "novice_missing");
-            assert_eq!(o.command.data, expert_action(&state(0, k)));
+            assert_eq!(o.cmd().data, expert_action(&state(0, k)));
             assert_eq!(o.latency, Duration::from_millis(10));
         }
     }
@@ -300,9 +318,9 @@ fn expert_silent_and_both_silent_fall_back() {
             assert_eq!(o.decision.reason, "expert_missing");
             assert!(o.query.is_none());
             match &fallback {
-                Fallback::Hold => assert_eq!(o.command.data, last_expert),
-                Fallback::Zero => assert_eq!(o.command.data, vec![0.0; ACT]),
-                Fallback::Safe(c) => assert_eq!(&o.command.data, c),
+                Fallback::Hold => assert_eq!(o.cmd().data, last_expert),
+                Fallback::Zero => assert_eq!(o.cmd().data, vec![0.0; ACT]),
+                Fallback::Safe(c) => assert_eq!(&o.cmd().data, c),
             }
         }
         assert_eq!(arb.counters().fallback, 8);
@@ -319,7 +337,7 @@ fn no_model_and_no_expert_is_fallback_not_silence() {
     log.add(arb.poll(t0 + Duration::from_millis(50)));
     log.exactly_once(&[(0, 0)]);
     assert_eq!(log.get(0, 0).source(), Some(Source::Fallback));
-    assert_eq!(log.get(0, 0).command.data, vec![0.0; ACT]); // hold at an episode's start: zero
+    assert_eq!(log.get(0, 0).cmd().data, vec![0.0; ACT]); // hold at an episode's start: zero
 }
 
 #[test]
@@ -508,7 +526,7 @@ fn model_swap_is_per_step_and_versions_must_match() {
     assert_eq!(log.get(0, 1).source(), Some(Source::Expert));
     let o2 = log.get(0, 2);
     assert_eq!(
-        (o2.source(), o2.command.model_version),
+        (o2.source(), o2.cmd().model_version),
         (Some(Source::Novice), 2)
     );
 }
@@ -546,8 +564,12 @@ fn episodes_restart_and_stats() {
         }
     );
     assert_eq!(stats.expert_share(), 1.0);
-    // A simulator restarted at episode 0 is served again after its START.
-    assert!(arb.on_observation(obs(0, 0), t0).is_empty());
+    // A simulator restarted at episode 0 is served again after its START; before it, its
+    // observation is refused (with a Decision saying so).
+    let refused = arb.on_observation(obs(0, 0), t0);
+    assert_eq!(refused.len(), 1);
+    assert!(refused[0].command.is_none());
+    assert_eq!(refused[0].decision.reason, "obs_rejected_stale_episode");
     assert_eq!(arb.counters().out_of_order_observations, 1);
     arb.start_episode(0);
     log.add(arb.on_observation(obs(0, 0), t0));
@@ -598,5 +620,139 @@ fn gates_from_config_all_keep_the_invariant() {
                 "{kind:?} step {k}"
             );
         }
+    }
+}
+
+/// Every observation gets exactly one Decision: a command for each accepted step, a REFUSED
+/// Decision (no command) for each refused one.
+fn decisions_per_observation(log: &Log) -> usize {
+    log.by_step.values().map(Vec::len).sum::<usize>() + log.refused.len()
+}
+
+#[test]
+fn a_glitched_step_number_is_refused_and_changes_nothing() {
+    // The user's fault: one Observation{episode 2, step u32::MAX} in the middle of episode 2
+    // made the arbiter drop every later observation of the episode.
+    let mut arb = Arbiter::new(cfg(), bagger(0.15));
+    let mut log = Log::default();
+    let t0 = Instant::now();
+    arb.start_episode(2);
+    let mut observations = 0;
+    for k in 0..12u32 {
+        let now = t0 + Duration::from_millis(10 * k as u64);
+        log.add(arb.on_observation(obs(2, k), now));
+        log.add(arb.on_expert(expert_cmd(2, k), now));
+        observations += 1;
+        if k == 4 {
+            for glitch in [(2, u32::MAX), (2, 4 + 1001), (7, 3), (3, 0), (1, 9), (2, 4)] {
+                log.add(arb.on_observation(obs(glitch.0, glitch.1), now));
+                observations += 1;
+            }
+        }
+    }
+    let steps: Vec<_> = (0..12).map(|k| (2, k)).collect();
+    log.exactly_once(&steps);
+    assert_eq!(decisions_per_observation(&log), observations);
+    let reasons: Vec<_> = log
+        .refused
+        .iter()
+        .map(|o| o.decision.reason.as_str())
+        .collect();
+    assert_eq!(
+        reasons,
+        [
+            "obs_rejected_out_of_window",
+            "obs_rejected_out_of_window",
+            "obs_rejected_unknown_episode",
+            // The next episode while this one is running (no END, no START): a glitch.
+            "obs_rejected_unknown_episode",
+            "obs_rejected_stale_episode",
+            "obs_rejected_duplicate",
+        ]
+    );
+    for o in &log.refused {
+        assert_eq!(o.source(), Some(Source::Refused));
+    }
+    assert_eq!(arb.counters().refused_observations, 6);
+    assert_eq!(arb.counters().steps, 12);
+    for k in 0..12 {
+        assert_eq!(log.get(2, k).source(), Some(Source::Expert), "{k}");
+    }
+}
+
+#[test]
+fn the_next_episode_is_accepted_before_its_start_once_this_one_ended() {
+    // START and the first observation travel on different topics: the observation may come
+    // first. After END (or without any episode events) the next episode's first steps pass.
+    let mut arb = Arbiter::new(cfg(), Box::new(ExpertOnly { label: true }));
+    let mut log = Log::default();
+    let t0 = Instant::now();
+    arb.start_episode(0);
+    run_steps(&mut arb, 0, 3, t0, &mut log);
+    arb.end_episode(0, t0);
+    run_steps(&mut arb, 1, 3, t0, &mut log);
+    arb.start_episode(1); // late: changes nothing
+    run_steps_from(&mut arb, 1, 3, 5, t0, &mut log);
+    // A robot that sends no episode events at all.
+    let mut plain = Arbiter::new(cfg(), Box::new(ExpertOnly { label: true }));
+    let mut log2 = Log::default();
+    run_steps(&mut plain, 0, 3, t0, &mut log2);
+    run_steps(&mut plain, 1, 3, t0, &mut log2);
+    assert!(log.refused.is_empty() && log2.refused.is_empty());
+    assert_eq!(log.by_step.len(), 8);
+    assert_eq!(log2.by_step.len(), 6);
+}
+
+#[test]
+fn a_first_observation_far_into_an_episode_is_refused() {
+    let mut arb = Arbiter::new(cfg(), Box::new(ExpertOnly { label: true }));
+    let t0 = Instant::now();
+    let o = arb.on_observation(obs(0, 4_000_000_000), t0);
+    assert_eq!(o[0].decision.reason, "obs_rejected_out_of_window");
+    // ... and the real start is served.
+    let mut log = Log::default();
+    run_steps(&mut arb, 0, 3, t0, &mut log);
+    assert_eq!(log.by_step.len(), 3);
+}
+
+#[test]
+fn gaps_in_step_numbers_are_counted() {
+    let mut arb = Arbiter::new(cfg(), Box::new(ExpertOnly { label: true }));
+    let mut log = Log::default();
+    let t0 = Instant::now();
+    for k in [0u32, 1, 4, 5, 9] {
+        log.add(arb.on_observation(obs(0, k), t0));
+        log.add(arb.on_expert(expert_cmd(0, k), t0));
+    }
+    assert_eq!(arb.counters().skipped_steps, 5);
+    assert!(log.refused.is_empty());
+}
+
+#[test]
+fn in_real_time_the_fallback_goes_out_at_the_step_deadline() {
+    // The expert is dead: lockstep waits expert_timeout (500 ms here); real time decides at
+    // the step deadline (15 ms), never later, with the safe command.
+    for (deadline, due) in [(None, 500), (Some(15), 15)] {
+        let mut c = cfg();
+        c.expert_timeout = Duration::from_millis(500);
+        c.novice_timeout = Duration::from_millis(20);
+        c.step_deadline = deadline.map(Duration::from_millis);
+        c.fallback = Fallback::Zero;
+        let m = model(1);
+        let mut arb = Arbiter::new(c, bagger(-1.0));
+        arb.set_model(Some(m.clone()));
+        let t0 = Instant::now();
+        assert!(arb.on_observation(obs(0, 0), t0).is_empty());
+        assert_eq!(
+            arb.next_deadline().map(|d| d - t0),
+            Some(Duration::from_millis(due))
+        );
+        assert!(arb.poll(t0 + Duration::from_millis(due - 1)).is_none());
+        let o = arb
+            .poll(t0 + Duration::from_millis(due))
+            .expect("decided at the deadline");
+        assert_eq!(o.source(), Some(Source::Fallback));
+        assert_eq!(o.cmd().data, vec![0.0; ACT]);
+        assert_eq!(o.latency, Duration::from_millis(due));
     }
 }

@@ -277,7 +277,7 @@ pub fn summarize(
         match r.source {
             Source::Novice => s.novice += 1,
             Source::Expert => s.expert += 1,
-            Source::Fallback => s.fallback += 1,
+            Source::Fallback | Source::Refused => s.fallback += 1,
         }
         if let Some(e) = r.error {
             s.labelled += 1;

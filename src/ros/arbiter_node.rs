@@ -1,613 +1,667 @@
-//! `bagger arbiter`: the ROS 2 node around [`crate::arbiter::Arbiter`].
+//! `bagger arbiter` as a type: the node's whole behaviour, one method per event, without DDS.
 //!
-//! One tokio task owns the arbiter, the data set and the recorder, and reacts to observations,
-//! commands, episode events, finished retrains, parameter changes, step deadlines and the 1 Hz
-//! diagnostics tick. Retraining runs on the blocking pool (`spawn_blocking`), never on that
-//! task; its model is swapped in by replacing one `Arc<Model>` between two messages, so a step
-//! sees either the old model or the new one, never a half-trained one.
+//! [`ArbiterNode`] owns the per-step state machine ([`Arbiter`]), the training set D, the
+//! recorder and the retraining bookkeeping. The DDS wrapper ([`super::arbiter_dds`]) turns each
+//! subscription, timer and channel into one call here and hands every output to [`Outputs`]; a
+//! test does the same with synthetic events and a recording [`Outputs`] (see
+//! `tests/arbiter_node.rs`), as dora-rs tests its nodes.
 //!
-//! Per decided step the node publishes the `command` first, then records the query (if any) and
-//! fsyncs it, then publishes the `decision` that acknowledges it.
+//! Events: [`on_observation`](ArbiterNode::on_observation), [`on_novice`](ArbiterNode::on_novice),
+//! [`on_expert`](ArbiterNode::on_expert), [`on_episode`](ArbiterNode::on_episode) (START / END),
+//! [`on_trained`](ArbiterNode::on_trained) (a finished retrain),
+//! [`on_parameter`](ArbiterNode::on_parameter) (a run-time set, already validated),
+//! [`on_deadline`](ArbiterNode::on_deadline) (a step's wait ran out, see
+//! [`next_deadline`](ArbiterNode::next_deadline)), [`on_tick`](ArbiterNode::on_tick) (1 Hz:
+//! diagnostics, recorder retry), [`on_malformed`](ArbiterNode::on_malformed) and
+//! [`shutdown`](ArbiterNode::shutdown).
 //!
-//! Its parameters are declared in [`super::arbiter_params`].
+//! Invariants kept here (and tested in `tests/arbiter_node.rs`):
+//! - every observation gets exactly one Decision; every accepted step exactly one command, sent
+//!   before its Decision;
+//! - acknowledged means durable: a Decision says `query = true` only when the recorder returned
+//!   that the sample is fsynced; a label that could not be recorded is not a query and is not
+//!   added to D (so D and the bag agree after a restart), and it is counted
+//!   (`labels_unrecorded` in the status and the diagnostics). Without a recording directory
+//!   nothing is durable and every label is a query;
+//! - a resumed node announces the last episode of the recording, so a simulator continues after
+//!   it (no `(episode, step)` recorded twice);
+//! - retraining runs off the event loop ([`Outputs::train`]); its model is swapped in between
+//!   two events, never half-trained.
 
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use futures::StreamExt;
-use ros2_client::{NodeOptions, ParameterValue, Publisher};
-use tokio::sync::mpsc;
+use ros2_client::ParameterValue;
 
-use super::arbiter_params::{check_runtime, param_specs, Settings};
-use super::args::{NodeIdentity, RosArgs};
+use super::arbiter_params::Settings;
 use super::diagnostics::{self, RecordingState, Snapshot};
-use super::params::ParamSet;
 use super::recorder::{Recorder, RecorderTopics};
-use super::{init_logging, open_node, publisher, qos, subscription, RosError, Spinner};
-use crate::arbiter::kmode::{self, KChoice};
+use super::RosError;
+use crate::arbiter::kmode::{self, KChoice, KMode};
 use crate::arbiter::{Arbiter, Counters, EpisodeStats, Mode, Outcome};
 use crate::core::dataset::Dataset;
-use crate::core::gate::build_gate;
+use crate::core::gate::{build_gate, GateConfig, GateKind};
 use crate::core::learner::Learner;
 use crate::core::model::Model;
 use crate::msgs::{
     ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, Header, Observation,
-    PolicyUpdate, Source,
+    PolicyUpdate, QueriedSample, Source,
 };
-use crate::record::{read_queries, QUERIES_TOPIC};
+use crate::record::FileInfo;
+
+pub use super::arbiter_dds::{run_arbiter, ArbiterOptions};
 
 /// Default node name.
 pub const NODE_NAME: &str = "bagger_arbiter";
 
-/// What `bagger arbiter` was asked to do.
-#[derive(Debug, Clone, Default)]
-pub struct ArbiterOptions {
-    pub record_dir: Option<PathBuf>,
-    /// A bag directory to rebuild D from; recording carries on into it.
-    pub resume: Option<PathBuf>,
-    /// A model file to start from.
-    pub model: Option<PathBuf>,
-    /// The command line (its `--ros-args` blocks are read).
-    pub argv: Vec<String>,
+/// Where the node's outputs go: DDS publishers and the blocking pool in the node, vectors in a
+/// test. Calls come in the order they must be sent.
+pub trait Outputs {
+    /// The command the robot applies (before the Decision that explains it).
+    fn command(&mut self, c: Command);
+    fn decision(&mut self, d: Decision);
+    /// The latched `arbiter/status`.
+    fn status(&mut self, s: ArbiterStatus);
+    /// The latched `novice/policy`.
+    fn policy(&mut self, p: PolicyUpdate);
+    fn diagnostics(&mut self, d: DiagnosticArray);
+    /// Runs `job` off the event loop; its result goes to [`ArbiterNode::on_trained`].
+    fn train(&mut self, job: TrainJob);
 }
 
-struct TrainResult {
+/// One retrain, self-contained: [`TrainJob::run`] is a pure, blocking function of it.
+pub struct TrainJob {
+    learner: Arc<Learner>,
+    data: Dataset,
+    version: u64,
+    seed: u64,
+    k_mode: KMode,
+}
+
+impl TrainJob {
+    /// Trains (blocking: seconds for a GP on a large D) and times it.
+    pub fn run(self) -> TrainResult {
+        let t0 = Instant::now();
+        let train_seed = crate::core::rng::derive(self.seed, self.version);
+        let result = kmode::train(
+            &self.learner,
+            &self.data,
+            self.version,
+            train_seed,
+            self.seed,
+            self.k_mode,
+        )
+        .map_err(|e| e.to_string());
+        TrainResult {
+            result,
+            took: t0.elapsed(),
+            data_len: self.data.len(),
+        }
+    }
+
+    /// The samples it trains on.
+    pub fn data_len(&self) -> usize {
+        self.data.len()
+    }
+}
+
+/// What a retrain gave.
+pub struct TrainResult {
     result: Result<(Model, KChoice), String>,
     took: Duration,
     data_len: usize,
+}
+
+/// What a resumed recording holds.
+#[derive(Debug, Clone, Default)]
+pub struct ResumeState {
+    /// The recorded queries, each `(episode, step)` once.
+    pub queries: Vec<QueriedSample>,
+    /// The bag's files, for its metadata.yaml.
+    pub files: Vec<FileInfo>,
+    /// The last episode the recording has (an END event or a query of it).
+    pub last_episode: Option<u32>,
+    /// One line for the log: files, cut off, bad chunks, queries kept.
+    pub summary: String,
+}
+
+/// What the node starts from, besides its settings.
+pub struct NodeInit {
+    pub settings: Settings,
+    /// The node's fully qualified name (for the diagnostics).
+    pub fqn: String,
+    /// Resolved topic names for the recording.
+    pub topics: RecorderTopics,
+    /// Where to record (none: nothing is recorded, nothing is durable).
+    pub record_dir: Option<PathBuf>,
+    pub resume: Option<ResumeState>,
+    /// A model to gate with from the start.
+    pub model: Option<Model>,
 }
 
 struct EpisodeLog {
     episode: u32,
     episode_return: Option<f64>,
     stats: EpisodeStats,
+    unrecorded: u64,
 }
 
-/// Runs the arbiter node until Ctrl-C.
-pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
-    let (ros, _) = RosArgs::parse(&opts.argv)?;
-    init_logging(ros.log_level.as_deref());
-    let id = NodeIdentity::new(&ros, NODE_NAME);
-    let fqn = id.fully_qualified_name();
-    let specs = param_specs();
-    let params = ParamSet::load(&specs, &ros.params, &fqn)?;
-    for (name, origin) in &params.ignored {
-        log::warn!("{origin}: {name} is not a parameter of {NODE_NAME}; ignored");
-    }
-    let settings = Settings::from_params(&params)?;
+/// The arbiter node without DDS. See the module docs.
+pub struct ArbiterNode {
+    settings: Settings,
+    fqn: String,
+    arb: Arbiter,
+    data: Dataset,
+    rec: Recorder,
+    learner: Arc<Learner>,
+    gate_cfg: GateConfig,
+    /// The `k` parameter; in calibrated mode the gate uses the calibrated k once there is one.
+    fixed_k: f64,
+    k_calibrated: bool,
+    k_source: String,
+    training: bool,
+    train_again: bool,
+    next_version: u64,
+    waiting_logs: Vec<EpisodeLog>,
+    last_episode_processed: i64,
+    last_retrain_s: f64,
+    /// Acknowledged (durable) queries, the resumed ones included.
+    queries_total: u64,
+    labels_unrecorded: u64,
+    episode_unrecorded: u64,
+    last_source: Option<Source>,
+    last_obs: Option<Instant>,
+    last_novice: Option<Instant>,
+    last_expert: Option<Instant>,
+    malformed: u64,
+    last_latency: Option<Duration>,
+    max_latency: Duration,
+    prev_counters: Counters,
+    prev_unrecorded: u64,
+}
 
-    // Parameters, with tau and k settable at run time.
-    let (param_tx, mut param_rx) = mpsc::unbounded_channel::<(String, ParameterValue)>();
-    let mut options = NodeOptions::new().enable_rosout(true);
-    for (name, v) in params.iter() {
-        options = options.declare_parameter(name, v.clone());
-    }
-    let initial: std::collections::BTreeMap<String, ParameterValue> =
-        params.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-    options = options
-        .parameter_validator(Box::new(move |name, v| {
-            // The declared values themselves pass (ros2-client validates them at creation).
-            if initial.get(name) == Some(v) {
-                return Ok(());
+impl ArbiterNode {
+    /// Builds the node: D from the resumed recording, the recorder, the gate, the model.
+    pub fn new(init: NodeInit) -> Result<ArbiterNode, RosError> {
+        let NodeInit {
+            settings,
+            fqn,
+            topics,
+            record_dir,
+            resume,
+            model,
+        } = init;
+        let obs_dim = settings.arbiter.obs_dim;
+        let act_dim = settings.arbiter.bounds.dim();
+        let mut data = Dataset::new(obs_dim, act_dim);
+        let mut next_version: u64 = 1;
+        let mut prior_files = Vec::new();
+        let mut last_episode_processed: i64 = -1;
+        if let Some(r) = resume {
+            let mut skipped = 0usize;
+            for q in &r.queries {
+                next_version = next_version.max(q.model_version + 1);
+                if data.push(&q.observation, &q.expert_action).is_err() {
+                    skipped += 1;
+                }
             }
-            check_runtime(name, v)
-        }))
-        .parameter_set_action(Box::new(move |name, v| {
-            param_tx
-                .send((name.to_owned(), v.clone()))
-                .map_err(|_| "the arbiter is shutting down".to_owned())
-        }));
-    let (_ctx, mut node) = open_node(&id, options)?;
-    let remaps = ros.remaps.clone();
-
-    let (obs_topic, obs_sub) = subscription::<Observation>(
-        &mut node,
-        &id,
-        &remaps,
-        "observation",
-        qos::reliable(qos::OBSERVATION_DEPTH),
-    )?;
-    let (novice_topic, novice_sub) = subscription::<Command>(
-        &mut node,
-        &id,
-        &remaps,
-        "novice/command",
-        qos::reliable(qos::COMMAND_DEPTH),
-    )?;
-    let (expert_topic, expert_sub) = subscription::<Command>(
-        &mut node,
-        &id,
-        &remaps,
-        "expert/command",
-        qos::reliable(qos::COMMAND_DEPTH),
-    )?;
-    let (_, episode_sub) = subscription::<EpisodeEvent>(
-        &mut node,
-        &id,
-        &remaps,
-        "episode",
-        qos::reliable(qos::EPISODE_DEPTH),
-    )?;
-    let (cmd_topic, cmd_pub) = publisher::<Command>(
-        &mut node,
-        &id,
-        &remaps,
-        "command",
-        qos::reliable(qos::COMMAND_DEPTH),
-    )?;
-    let (decision_topic, decision_pub) = publisher::<Decision>(
-        &mut node,
-        &id,
-        &remaps,
-        "decision",
-        qos::reliable(qos::DECISION_DEPTH),
-    )?;
-    let (_, status_pub) =
-        publisher::<ArbiterStatus>(&mut node, &id, &remaps, "arbiter/status", qos::latched())?;
-    let (_, policy_pub) =
-        publisher::<PolicyUpdate>(&mut node, &id, &remaps, "novice/policy", qos::latched())?;
-    let (_, diag_pub) = publisher::<DiagnosticArray>(
-        &mut node,
-        &id,
-        &remaps,
-        "/diagnostics",
-        qos::reliable(qos::DIAGNOSTICS_DEPTH),
-    )?;
-    let queries_topic = id.resolve(QUERIES_TOPIC, &remaps)?;
-
-    let spinner = Spinner::start(&mut node)?;
-
-    // D, from the recording being resumed.
-    let obs_dim = settings.arbiter.obs_dim;
-    let act_dim = settings.arbiter.bounds.dim();
-    let mut data = Dataset::new(obs_dim, act_dim);
-    let mut next_version: u64 = 1;
-    let mut prior_files = Vec::new();
-    let mut queries_total: u64 = 0;
-    if let Some(dir) = &opts.resume {
-        let (qs, bag) = read_queries(dir)?;
-        let mut skipped = 0usize;
-        for q in &qs {
-            next_version = next_version.max(q.model_version + 1);
-            if data.push(&q.observation, &q.expert_action).is_err() {
-                skipped += 1;
+            if let Some(e) = r.last_episode {
+                last_episode_processed = i64::from(e);
             }
+            log::info!(
+                "resumed {} queries, last episode {}: {}{}",
+                data.len(),
+                last_episode_processed,
+                r.summary,
+                if skipped > 0 {
+                    format!("; {skipped} of the wrong size skipped")
+                } else {
+                    String::new()
+                },
+            );
+            prior_files = r.files;
         }
-        queries_total = data.len() as u64;
-        log::info!(
-            "resumed {} queries from {} ({} files{}{})",
-            data.len(),
-            dir.display(),
-            bag.files.len(),
-            if bag.files.iter().any(|f| f.truncated) {
-                ", one cut off by a crash"
-            } else {
-                ""
-            },
-            if skipped > 0 {
-                format!(", {skipped} of the wrong size skipped")
-            } else {
-                String::new()
-            },
-        );
-        prior_files = bag.files;
-    }
-
-    // Recording.
-    let record_dir = opts
-        .resume
-        .clone()
-        .or_else(|| opts.record_dir.clone())
-        .or_else(|| settings.record_dir.clone());
-    let mut rec = Recorder::new(
-        RecorderTopics {
-            queries: queries_topic,
-            decisions: decision_topic.clone(),
-            observation: obs_topic.clone(),
-            novice: novice_topic,
-            expert: expert_topic.clone(),
-        },
-        settings.record_decisions,
-        settings.record_inputs,
-    );
-    if let Some(dir) = &record_dir {
-        rec.open(dir, prior_files);
-    }
-
-    let gate = build_gate(&settings.gate).map_err(|e| RosError::Config(e.to_string()))?;
-    let mut arb = Arbiter::new(settings.arbiter.clone(), gate);
-    let mut gate_cfg = settings.gate.clone();
-    // The `k` parameter; in calibrated mode the gate uses the calibrated k once there is one.
-    let mut fixed_k = settings.k;
-    let mut k_calibrated = false;
-    let mut k_source = "parameter".to_owned();
-
-    if let Some(path) = &opts.model {
-        let m =
-            Model::load(path).map_err(|e| RosError::Model(format!("{}: {e}", path.display())))?;
-        if m.obs_dim() != obs_dim || m.act_dim() != act_dim {
-            return Err(RosError::Model(format!(
-                "{}: model is {}->{}, the parameters say {obs_dim}->{act_dim}",
-                path.display(),
-                m.obs_dim(),
-                m.act_dim()
-            )));
+        let mut rec = Recorder::new(topics, settings.record_decisions, settings.record_inputs);
+        if let Some(dir) = &record_dir {
+            rec.open(dir, prior_files);
         }
-        next_version = next_version.max(m.version + 1);
-        log::info!("model version {} from {}", m.version, path.display());
-        publish_policy(&policy_pub, &m);
-        arb.set_model(Some(Arc::new(m)));
-    }
-
-    let learner = Arc::new(Learner::new(settings.learner.clone()));
-    let (train_tx, mut train_rx) = mpsc::unbounded_channel::<TrainResult>();
-    let mut training = false;
-    let mut train_again = false;
-    let mut waiting_logs: Vec<EpisodeLog> = Vec::new();
-    let mut last_episode_processed: i64 = -1;
-    let mut last_retrain_s = 0.0;
-    let seed = settings.arbiter.seed;
-    let mode = settings.arbiter.mode;
-
-    let start_training = |data: &Dataset, version: u64, training: &mut bool| {
-        *training = true;
-        let d = data.clone();
-        let l = Arc::clone(&learner);
-        let tx = train_tx.clone();
-        let train_seed = crate::core::rng::derive(seed, version);
-        let k_mode = settings.k_mode;
-        tokio::task::spawn_blocking(move || {
-            let t0 = Instant::now();
-            let result =
-                kmode::train(&l, &d, version, train_seed, seed, k_mode).map_err(|e| e.to_string());
-            let _ = tx.send(TrainResult {
-                result,
-                took: t0.elapsed(),
-                data_len: d.len(),
-            });
-        });
-    };
-    if data.len() >= settings.learner.min_samples.max(2) && arb.model().is_none() {
-        log::info!("training on the {} resumed queries", data.len());
-        start_training(&data, next_version, &mut training);
-    }
-
-    let status =
-        |arb: &Arbiter, lep: i64, d: usize, qt: u64, rs: f64, rec: &Recorder| ArbiterStatus {
-            header: Header::now(&settings.frame_id),
-            model_version: arb.model_version(),
-            last_episode_processed: lep,
-            dataset_size: d as u64,
-            queries_total: qt,
-            last_retrain_s: rs,
-            gate: arb.gate_name().to_owned(),
-            predictor: settings.predictor.clone(),
-            recording_ok: !matches!(rec.state, RecordingState::Failed { .. }),
-        };
-    // The sim starts a lockstep run on this latched status. Announce it once the expert's
-    // publisher is matched: commands the expert sends before that match are lost (volatile
-    // topic), and the arbiter would fall back on those steps (seen: 5 steps of a Hopper
-    // run's first episode).
-    let wait = settings.startup_wait;
-    if !wait.is_zero() {
-        let t0 = Instant::now();
-        // Event-driven (the spinner feeds it); polling get_publisher_count logs an ERROR while
-        // the node does not know its own reader yet.
-        match tokio::time::timeout(wait, expert_sub.wait_for_publisher(&node)).await {
-            Ok(()) => log::info!(
-                "expert publisher on {expert_topic} matched after {:.2} s",
-                t0.elapsed().as_secs_f64()
-            ),
-            Err(_) => log::warn!(
-                "no publisher on {expert_topic} matched within {:.1} s; announcing anyway (the expert's first commands may be missed)",
-                wait.as_secs_f64()
-            ),
+        let gate = build_gate(&settings.gate).map_err(|e| RosError::Config(e.to_string()))?;
+        let mut arb = Arbiter::new(settings.arbiter.clone(), gate);
+        if let Some(m) = model {
+            if m.obs_dim() != obs_dim || m.act_dim() != act_dim {
+                return Err(RosError::Model(format!(
+                    "model {} is {}->{}, the parameters say {obs_dim}->{act_dim}",
+                    m.version,
+                    m.obs_dim(),
+                    m.act_dim()
+                )));
+            }
+            next_version = next_version.max(m.version + 1);
+            arb.set_model(Some(Arc::new(m)));
         }
-    }
-    publish_status(
-        &status_pub,
-        status(
-            &arb,
+        Ok(ArbiterNode {
+            learner: Arc::new(Learner::new(settings.learner.clone())),
+            gate_cfg: settings.gate.clone(),
+            fixed_k: settings.k,
+            k_calibrated: false,
+            k_source: "parameter".to_owned(),
+            training: false,
+            train_again: false,
+            next_version,
+            waiting_logs: Vec::new(),
             last_episode_processed,
-            data.len(),
-            queries_total,
-            0.0,
-            &rec,
-        ),
-    );
-    log::info!(
-        "{fqn} up: {obs_topic} -> {cmd_topic} (+ {decision_topic}); gate {} tau {} k {} ({}); {} mode",
-        arb.gate_name(),
-        gate_cfg.tau,
-        gate_cfg.k,
-        settings.k_mode.as_str(),
-        mode.as_str()
-    );
+            last_retrain_s: 0.0,
+            queries_total: data.len() as u64,
+            labels_unrecorded: 0,
+            episode_unrecorded: 0,
+            last_source: None,
+            last_obs: None,
+            last_novice: None,
+            last_expert: None,
+            malformed: 0,
+            last_latency: None,
+            max_latency: Duration::ZERO,
+            prev_counters: Counters::default(),
+            prev_unrecorded: 0,
+            settings,
+            fqn,
+            arb,
+            data,
+            rec,
+        })
+    }
 
-    let obs_stream = obs_sub.async_stream();
-    tokio::pin!(obs_stream);
-    let novice_stream = novice_sub.async_stream();
-    tokio::pin!(novice_stream);
-    let expert_stream = expert_sub.async_stream();
-    tokio::pin!(expert_stream);
-    let episode_stream = episode_sub.async_stream();
-    tokio::pin!(episode_stream);
-    let mut diag_tick = tokio::time::interval(Duration::from_secs(1));
-    diag_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut prev_counters = Counters::default();
-    let mut last_source: Option<Source> = None;
-    let mut last_obs: Option<Instant> = None;
-    let mut last_novice: Option<Instant> = None;
-    let mut last_expert: Option<Instant> = None;
-    let mut malformed: u64 = 0;
-    let mut last_latency: Option<Duration> = None;
-    let mut max_latency = Duration::ZERO;
-    let ctrl_c = super::shutdown_signal();
-    tokio::pin!(ctrl_c);
-
-    // Sends one step's outcome: command, then the query on disk, then the decision.
-    let emit = |o: Outcome,
-                rec: &mut Recorder,
-                data: &mut Dataset,
-                queries_total: &mut u64,
-                last_source: &mut Option<Source>| {
-        let mut cmd = o.command;
-        let mut decision = o.decision;
-        if !settings.frame_id.is_empty() {
-            cmd.header.frame_id = settings.frame_id.clone();
-            decision.header.frame_id = settings.frame_id.clone();
+    /// Before the first status: hands out the starting model, and retrains on resumed queries
+    /// when there is no model yet.
+    pub fn start(&mut self, out: &mut dyn Outputs) {
+        if let Some(m) = self.arb.model().cloned() {
+            publish_policy(out, &m);
         }
-        if let Err(e) = cmd_pub.publish(cmd) {
-            log::error!("publishing a command: {e:?}");
+        if self.data.len() >= self.min_samples() && self.arb.model().is_none() {
+            log::info!("training on the {} resumed queries", self.data.len());
+            self.start_training(out);
+        }
+    }
+
+    /// Publishes the latched status (the lockstep simulator starts on it).
+    pub fn announce(&mut self, out: &mut dyn Outputs) {
+        out.status(self.status());
+    }
+
+    pub fn on_observation(&mut self, o: Observation, now: Instant, out: &mut dyn Outputs) {
+        self.last_obs = Some(now);
+        self.rec.observation(&o);
+        let outs = self.arb.on_observation(o, now);
+        self.emit_all(outs, out);
+    }
+
+    pub fn on_novice(&mut self, c: Command, now: Instant, out: &mut dyn Outputs) {
+        self.last_novice = Some(now);
+        self.rec.novice(&c);
+        let outs = self.arb.on_novice(c, now);
+        self.emit_all(outs, out);
+    }
+
+    pub fn on_expert(&mut self, c: Command, now: Instant, out: &mut dyn Outputs) {
+        self.last_expert = Some(now);
+        self.rec.expert(&c);
+        let outs = self.arb.on_expert(c, now);
+        self.emit_all(outs, out);
+    }
+
+    /// A message that could not be decoded (`what`: which input).
+    pub fn on_malformed(&mut self, what: &str, error: &str) {
+        self.malformed += 1;
+        // One line per 100 (a flood of broken messages must not flood the log).
+        if self.malformed % 100 == 1 {
+            log::warn!(
+                "unreadable {what} ({} malformed so far): {error}",
+                self.malformed
+            );
+        }
+    }
+
+    /// The clock reached [`next_deadline`](Self::next_deadline).
+    pub fn on_deadline(&mut self, now: Instant, out: &mut dyn Outputs) {
+        let outs = self.arb.poll(now);
+        self.emit_all(outs, out);
+    }
+
+    /// When the step being decided next needs [`on_deadline`](Self::on_deadline).
+    pub fn next_deadline(&self) -> Option<Instant> {
+        self.arb.next_deadline()
+    }
+
+    /// An episode START or END.
+    pub fn on_episode(&mut self, ev: EpisodeEvent, now: Instant, out: &mut dyn Outputs) {
+        match ev.kind {
+            EpisodeEvent::START => {
+                let outs = self.arb.start_episode(ev.episode);
+                self.emit_all(outs, out);
+                self.rec.episode(&ev);
+            }
+            EpisodeEvent::END => self.end_episode(ev, now, out),
+            other => self.on_malformed("episode event", &format!("unknown kind {other}")),
+        }
+    }
+
+    fn end_episode(&mut self, ev: EpisodeEvent, now: Instant, out: &mut dyn Outputs) {
+        let (outs, stats) = self.arb.end_episode(ev.episode, now);
+        self.emit_all(outs, out);
+        // The END on disk (and everything before it) before the episode counts as processed.
+        self.rec.episode(&ev);
+        self.rec.checkpoint();
+        self.waiting_logs.push(EpisodeLog {
+            episode: ev.episode,
+            episode_return: Some(ev.episode_return),
+            stats,
+            unrecorded: std::mem::take(&mut self.episode_unrecorded),
+        });
+        let processed = i64::from(ev.episode);
+        let nothing_to_learn = self.data.len() < self.min_samples()
+            || (self.settings.gate.gate == GateKind::ExpertOnly
+                && !self.settings.gate.expert_label);
+        if nothing_to_learn {
+            self.last_episode_processed = self.last_episode_processed.max(processed);
+            self.flush_logs(None);
+            out.status(self.status());
+            return;
+        }
+        if self.settings.arbiter.mode == Mode::Realtime {
+            self.last_episode_processed = self.last_episode_processed.max(processed);
+            out.status(self.status());
+        }
+        if self.training {
+            self.train_again = true;
+        } else {
+            self.start_training(out);
+        }
+    }
+
+    /// A retrain finished: swap its model in (with its k), announce it.
+    pub fn on_trained(&mut self, t: TrainResult, out: &mut dyn Outputs) {
+        self.training = false;
+        self.last_retrain_s = t.took.as_secs_f64();
+        match t.result {
+            Ok((m, choice)) => {
+                log::debug!(
+                    "model {} trained on {} samples in {:.3} s",
+                    m.version,
+                    t.data_len,
+                    self.last_retrain_s
+                );
+                self.next_version = m.version + 1;
+                self.adopt_k(&m, &choice);
+                publish_policy(out, &m);
+                self.arb.set_model(Some(Arc::new(m)));
+            }
+            Err(e) => log::error!(
+                "retraining on {} samples failed: {e}; keeping model {}",
+                t.data_len,
+                self.arb.model_version()
+            ),
+        }
+        if let Some(last) = self.waiting_logs.iter().map(|l| i64::from(l.episode)).max() {
+            self.last_episode_processed = self.last_episode_processed.max(last);
+        }
+        self.flush_logs(Some(t.took));
+        if self.train_again {
+            self.train_again = false;
+            self.start_training(out);
+        }
+        if !self.training || self.settings.arbiter.mode == Mode::Realtime {
+            out.status(self.status());
+        }
+    }
+
+    /// The k that gates with model `m`, swapped in with it.
+    fn adopt_k(&mut self, m: &Model, choice: &KChoice) {
+        let k_new = choice.k(self.fixed_k);
+        self.k_source = match choice {
+            KChoice::Fixed => "parameter".to_owned(),
+            KChoice::Calibrated { calibration: c, .. } => format!(
+                "calibrated for model {}: target miss rate {}, {} held-out residuals (rank {}), raw k {:.4}",
+                m.version, c.alpha, c.n, c.rank, c.k
+            ),
+            KChoice::NotCalibrated { why, held_out } => {
+                log::warn!(
+                    "k not calibrated for model {} ({held_out} samples held out): {why}; k = {}",
+                    m.version,
+                    self.fixed_k
+                );
+                format!("parameter (not calibrated: {why})")
+            }
+        };
+        self.k_calibrated = matches!(choice, KChoice::Calibrated { .. });
+        if k_new != self.gate_cfg.k {
+            let mut g = self.gate_cfg.clone();
+            g.k = k_new;
+            match build_gate(&g) {
+                Ok(gate) => {
+                    log::info!("k = {k_new:.4} ({})", self.k_source);
+                    self.arb.set_gate(gate, g.tau);
+                    self.gate_cfg = g;
+                }
+                Err(e) => log::error!(
+                    "k = {k_new} refused by the gate: {e}; keeping k = {}",
+                    self.gate_cfg.k
+                ),
+            }
+        }
+    }
+
+    /// A parameter was set at run time (already checked by the parameter validator).
+    pub fn on_parameter(&mut self, name: &str, v: &ParameterValue) {
+        let mut g = self.gate_cfg.clone();
+        match (name, v) {
+            ("tau", ParameterValue::Double(x)) => g.tau = *x,
+            ("k", ParameterValue::Double(x)) => {
+                self.fixed_k = *x;
+                if self.k_calibrated {
+                    log::info!(
+                        "k = {x}: the fixed k; the calibrated k {} stays in use until a retrain",
+                        self.gate_cfg.k
+                    );
+                    return;
+                }
+                g.k = *x;
+            }
+            _ => return, // declarations at start-up: nothing changes
+        }
+        if g == self.gate_cfg {
+            return;
+        }
+        match build_gate(&g) {
+            Ok(gate) => {
+                log::info!("{name} = {v:?}: gate rebuilt");
+                self.arb.set_gate(gate, g.tau);
+                self.gate_cfg = g;
+            }
+            Err(e) => log::error!("{name} = {v:?} refused by the gate: {e}"),
+        }
+    }
+
+    /// Once a second: the diagnostics; a failed recording tries to come back.
+    pub fn on_tick(&mut self, now: Instant, out: &mut dyn Outputs) {
+        self.rec.retry(now);
+        let rec_state = self.rec.state.clone();
+        let snap = Snapshot {
+            node_fqn: &self.fqn,
+            counters: self.arb.counters(),
+            previous: &self.prev_counters,
+            last_source: self.last_source,
+            model_version: self.arb.model_version(),
+            dataset_size: self.data.len(),
+            retraining: self.training,
+            gate: self.arb.gate_name(),
+            tau: self.gate_cfg.tau,
+            k: self.gate_cfg.k,
+            k_mode: self.settings.k_mode.as_str(),
+            k_source: &self.k_source,
+            observation_age: self.last_obs.map(|t| now - t),
+            novice_age: self.last_novice.map(|t| now - t),
+            expert_age: self.last_expert.map(|t| now - t),
+            malformed_messages: self.malformed,
+            recording: &rec_state,
+            labels_unrecorded: self.labels_unrecorded,
+            previous_labels_unrecorded: self.prev_unrecorded,
+            last_latency: self.last_latency,
+            max_latency: (self.max_latency > Duration::ZERO).then_some(self.max_latency),
+        };
+        out.diagnostics(diagnostics::build(&snap));
+        self.prev_counters = self.arb.counters().clone();
+        self.prev_unrecorded = self.labels_unrecorded;
+    }
+
+    /// Decides the open step with what has arrived, closes the recording.
+    pub fn shutdown(&mut self, now: Instant, out: &mut dyn Outputs) {
+        let outs = self.arb.flush(now);
+        self.emit_all(outs, out);
+        self.rec.close();
+        log::info!(
+            "stopped after {} steps, {} queries ({} labels could not be recorded)",
+            self.arb.counters().steps,
+            self.queries_total,
+            self.labels_unrecorded
+        );
+    }
+
+    // ---- views (for the wrapper's log lines and for tests) ----
+
+    pub fn arbiter(&self) -> &Arbiter {
+        &self.arb
+    }
+    pub fn dataset(&self) -> &Dataset {
+        &self.data
+    }
+    pub fn queries_total(&self) -> u64 {
+        self.queries_total
+    }
+    pub fn labels_unrecorded(&self) -> u64 {
+        self.labels_unrecorded
+    }
+    pub fn recording(&self) -> &RecordingState {
+        &self.rec.state
+    }
+    pub fn last_episode_processed(&self) -> i64 {
+        self.last_episode_processed
+    }
+    pub fn gate_config(&self) -> &GateConfig {
+        &self.gate_cfg
+    }
+    pub fn training(&self) -> bool {
+        self.training
+    }
+
+    fn min_samples(&self) -> usize {
+        self.settings.learner.min_samples.max(2)
+    }
+
+    fn start_training(&mut self, out: &mut dyn Outputs) {
+        self.training = true;
+        out.train(TrainJob {
+            learner: Arc::clone(&self.learner),
+            data: self.data.clone(),
+            version: self.next_version,
+            seed: self.settings.arbiter.seed,
+            k_mode: self.settings.k_mode,
+        });
+    }
+
+    fn status(&self) -> ArbiterStatus {
+        ArbiterStatus {
+            header: Header::now(&self.settings.frame_id),
+            model_version: self.arb.model_version(),
+            last_episode_processed: self.last_episode_processed,
+            dataset_size: self.data.len() as u64,
+            queries_total: self.queries_total,
+            last_retrain_s: self.last_retrain_s,
+            gate: self.arb.gate_name().to_owned(),
+            predictor: self.settings.predictor.clone(),
+            recording_ok: !matches!(self.rec.state, RecordingState::Failed { .. }),
+            labels_unrecorded: self.labels_unrecorded,
+            observations_refused: self.arb.counters().refused_observations,
+        }
+    }
+
+    fn emit_all(&mut self, outs: impl IntoIterator<Item = Outcome>, out: &mut dyn Outputs) {
+        for o in outs {
+            self.emit(o, out);
+        }
+    }
+
+    /// One observation's outcome: the command, then the query on disk, then the Decision that
+    /// acknowledges it (or says it is not a query: the label could not be recorded).
+    fn emit(&mut self, o: Outcome, out: &mut dyn Outputs) {
+        let frame = &self.settings.frame_id;
+        let mut decision = o.decision;
+        if !frame.is_empty() {
+            decision.header.frame_id = frame.clone();
+        }
+        if let Some(mut cmd) = o.command {
+            if !frame.is_empty() {
+                cmd.header.frame_id = frame.clone();
+            }
+            out.command(cmd);
+            self.last_latency = Some(o.latency);
+            self.max_latency = self.max_latency.max(o.latency);
+            self.last_source = Source::from_code(decision.source);
         }
         if let Some(q) = &o.query {
-            rec.query(q);
-            if let Err(e) = data.push(&q.observation, &q.expert_action) {
-                log::warn!("query not added to D: {e}");
+            let durable = matches!(self.rec.state, RecordingState::Off) || self.rec.query(q);
+            if durable {
+                match self.data.push(&q.observation, &q.expert_action) {
+                    Ok(()) => self.queries_total += 1,
+                    // Validated by the arbiter; cannot happen, but must not be acknowledged.
+                    Err(e) => {
+                        log::error!("query not added to D: {e}");
+                        decision.query = false;
+                    }
+                }
+            } else {
+                decision.query = false;
+                self.labels_unrecorded += 1;
+                self.episode_unrecorded += 1;
             }
-            *queries_total += 1;
         }
-        rec.decision(&decision);
-        *last_source = Source::from_code(decision.source);
-        if let Err(e) = decision_pub.publish(decision) {
-            log::error!("publishing a decision: {e:?}");
-        }
-        o.latency
-    };
-
-    loop {
-        let deadline = arb.next_deadline();
-        let sleep = async {
-            match deadline {
-                Some(d) => tokio::time::sleep_until(tokio::time::Instant::from_std(d)).await,
-                None => std::future::pending().await,
-            }
-        };
-        let mut outs: Vec<Outcome> = Vec::new();
-        tokio::select! {
-            biased;
-            _ = &mut ctrl_c => break,
-            Some(r) = obs_stream.next() => match r {
-                Ok((o, _)) => {
-                    let now = Instant::now();
-                    last_obs = Some(now);
-                    rec.observation(&o);
-                    outs = arb.on_observation(o, now);
-                }
-                Err(e) => { malformed += 1; log::warn!("unreadable observation: {e:?}"); }
-            },
-            Some(r) = expert_stream.next() => match r {
-                Ok((c, _)) => {
-                    let now = Instant::now();
-                    last_expert = Some(now);
-                    rec.expert(&c);
-                    outs.extend(arb.on_expert(c, now));
-                }
-                Err(e) => { malformed += 1; log::warn!("unreadable expert command: {e:?}"); }
-            },
-            Some(r) = novice_stream.next() => match r {
-                Ok((c, _)) => {
-                    let now = Instant::now();
-                    last_novice = Some(now);
-                    rec.novice(&c);
-                    outs.extend(arb.on_novice(c, now));
-                }
-                Err(e) => { malformed += 1; log::warn!("unreadable novice command: {e:?}"); }
-            },
-            _ = sleep => outs.extend(arb.poll(Instant::now())),
-            Some(r) = episode_stream.next() => match r {
-                Ok((ev, _)) if ev.kind == EpisodeEvent::START => outs = arb.start_episode(ev.episode),
-                Ok((ev, _)) if ev.kind == EpisodeEvent::END => {
-                    let (o, stats) = arb.end_episode(ev.episode, Instant::now());
-                    for x in o {
-                        let l = emit(x, &mut rec, &mut data, &mut queries_total, &mut last_source);
-                        last_latency = Some(l);
-                    }
-                    rec.checkpoint();
-                    waiting_logs.push(EpisodeLog { episode: ev.episode, episode_return: Some(ev.episode_return), stats });
-                    let processed = ev.episode as i64;
-                    if data.len() < settings.learner.min_samples.max(2) || settings.gate.gate == crate::core::gate::GateKind::ExpertOnly && !settings.gate.expert_label {
-                        // Nothing to learn from.
-                        last_episode_processed = last_episode_processed.max(processed);
-                        flush_logs(&mut waiting_logs, arb.model_version(), gate_cfg.k, None);
-                        publish_status(&status_pub, status(&arb, last_episode_processed, data.len(), queries_total, last_retrain_s, &rec));
-                    } else {
-                        if mode == Mode::Realtime {
-                            last_episode_processed = last_episode_processed.max(processed);
-                            publish_status(&status_pub, status(&arb, last_episode_processed, data.len(), queries_total, last_retrain_s, &rec));
-                        }
-                        if training {
-                            train_again = true;
-                        } else {
-                            start_training(&data, next_version, &mut training);
-                        }
-                    }
-                }
-                Ok(_) => log::warn!("episode event of unknown kind"),
-                Err(e) => { malformed += 1; log::warn!("unreadable episode event: {e:?}"); }
-            },
-            Some(t) = train_rx.recv() => {
-                training = false;
-                last_retrain_s = t.took.as_secs_f64();
-                match t.result {
-                    Ok((m, choice)) => {
-                        log::debug!("model {} trained on {} samples in {:.3} s", m.version, t.data_len, last_retrain_s);
-                        next_version = m.version + 1;
-                        // The k that gates with this model, swapped with it between two messages.
-                        let k_new = choice.k(fixed_k);
-                        k_source = match &choice {
-                            KChoice::Fixed => "parameter".to_owned(),
-                            KChoice::Calibrated { calibration: c, .. } => format!(
-                                "calibrated for model {}: target miss rate {}, {} held-out residuals (rank {}), raw k {:.4}",
-                                m.version, c.alpha, c.n, c.rank, c.k
-                            ),
-                            KChoice::NotCalibrated { why, held_out } => {
-                                log::warn!("k not calibrated for model {} ({held_out} samples held out): {why}; k = {fixed_k}", m.version);
-                                format!("parameter (not calibrated: {why})")
-                            }
-                        };
-                        k_calibrated = matches!(choice, KChoice::Calibrated { .. });
-                        if k_new != gate_cfg.k {
-                            let mut g = gate_cfg.clone();
-                            g.k = k_new;
-                            match build_gate(&g) {
-                                Ok(gate) => {
-                                    log::info!("k = {k_new:.4} ({k_source})");
-                                    arb.set_gate(gate, g.tau);
-                                    gate_cfg = g;
-                                }
-                                Err(e) => log::error!("k = {k_new} refused by the gate: {e}; keeping k = {}", gate_cfg.k),
-                            }
-                        }
-                        publish_policy(&policy_pub, &m);
-                        arb.set_model(Some(Arc::new(m)));
-                    }
-                    Err(e) => log::error!("retraining on {} samples failed: {e}; keeping model {}", t.data_len, arb.model_version()),
-                }
-                if let Some(last) = waiting_logs.iter().map(|l| l.episode as i64).max() {
-                    last_episode_processed = last_episode_processed.max(last);
-                }
-                flush_logs(&mut waiting_logs, arb.model_version(), gate_cfg.k, Some(t.took));
-                if train_again {
-                    train_again = false;
-                    start_training(&data, next_version, &mut training);
-                }
-                if !training || mode == Mode::Realtime {
-                    publish_status(&status_pub, status(&arb, last_episode_processed, data.len(), queries_total, last_retrain_s, &rec));
-                }
-            },
-            Some((name, v)) = param_rx.recv() => {
-                let mut g = gate_cfg.clone();
-                match (name.as_str(), &v) {
-                    ("tau", ParameterValue::Double(x)) => g.tau = *x,
-                    ("k", ParameterValue::Double(x)) => {
-                        fixed_k = *x;
-                        if k_calibrated {
-                            log::info!("k = {x}: the fixed k; the calibrated k {} stays in use until a retrain", gate_cfg.k);
-                            continue;
-                        }
-                        g.k = *x
-                    }
-                    _ => continue, // declarations at start-up: nothing changes
-                }
-                if g == gate_cfg {
-                    continue;
-                }
-                match build_gate(&g) {
-                    Ok(gate) => {
-                        log::info!("{name} = {v:?}: gate rebuilt");
-                        arb.set_gate(gate, g.tau);
-                        gate_cfg = g;
-                    }
-                    Err(e) => log::error!("{name} = {v:?} refused by the gate: {e}"),
-                }
-            },
-            _ = diag_tick.tick() => {
-                let now = Instant::now();
-                let rec_state = rec.state.clone();
-                let snap = Snapshot {
-                    node_fqn: &fqn,
-                    counters: arb.counters(),
-                    previous: &prev_counters,
-                    last_source,
-                    model_version: arb.model_version(),
-                    dataset_size: data.len(),
-                    retraining: training,
-                    gate: arb.gate_name(),
-                    tau: gate_cfg.tau,
-                    k: gate_cfg.k,
-                    k_mode: settings.k_mode.as_str(),
-                    k_source: &k_source,
-                    observation_age: last_obs.map(|t| now - t),
-                    novice_age: last_novice.map(|t| now - t),
-                    expert_age: last_expert.map(|t| now - t),
-                    malformed_messages: malformed,
-                    recording: &rec_state,
-                    last_latency,
-                    max_latency: (max_latency > Duration::ZERO).then_some(max_latency),
-                };
-                if let Err(e) = diag_pub.publish(diagnostics::build(&snap)) {
-                    log::warn!("publishing diagnostics: {e:?}");
-                }
-                prev_counters = arb.counters().clone();
-            },
-        }
-        for o in outs {
-            let l = emit(o, &mut rec, &mut data, &mut queries_total, &mut last_source);
-            last_latency = Some(l);
-            max_latency = max_latency.max(l);
-        }
+        self.rec.decision(&decision);
+        out.decision(decision);
     }
-    if let Some(o) = arb.flush(Instant::now()) {
-        emit(o, &mut rec, &mut data, &mut queries_total, &mut last_source);
-    }
-    rec.close();
-    log::info!(
-        "stopped after {} steps, {} queries",
-        arb.counters().steps,
-        queries_total
-    );
-    spinner.stop(node).await;
-    Ok(())
-}
 
-fn flush_logs(logs: &mut Vec<EpisodeLog>, version: u64, k: f64, retrain: Option<Duration>) {
-    for l in logs.drain(..) {
-        log::info!(
-            "episode {:>4}  return {:>9}  steps {:>5}  queries {:>4}  expert share {:>5.1}%  fallback {:>3}  retrain {:>7}  model v{}  k {:.3}",
-            l.episode,
-            l.episode_return.map_or("-".to_owned(), |r| format!("{r:.2}")),
-            l.stats.steps,
-            l.stats.queries,
-            100.0 * l.stats.expert_share(),
-            l.stats.fallback,
-            retrain.map_or("-".to_owned(), |d| format!("{:.3}s", d.as_secs_f64())),
-            version,
-            k,
-        );
+    fn flush_logs(&mut self, retrain: Option<Duration>) {
+        let version = self.arb.model_version();
+        let k = self.gate_cfg.k;
+        for l in self.waiting_logs.drain(..) {
+            log::info!(
+                "episode {:>4}  return {:>9}  steps {:>5}  queries {:>4}  expert share {:>5.1}%  fallback {:>3}{}  retrain {:>7}  model v{}  k {:.3}",
+                l.episode,
+                l.episode_return.map_or("-".to_owned(), |r| format!("{r:.2}")),
+                l.stats.steps,
+                l.stats.queries - l.unrecorded.min(l.stats.queries),
+                100.0 * l.stats.expert_share(),
+                l.stats.fallback,
+                if l.unrecorded > 0 {
+                    format!("  NOT RECORDED {}", l.unrecorded)
+                } else {
+                    String::new()
+                },
+                retrain.map_or("-".to_owned(), |d| format!("{:.3}s", d.as_secs_f64())),
+                version,
+                k,
+            );
+        }
     }
 }
 
-fn publish_status(p: &Publisher<ArbiterStatus>, s: ArbiterStatus) {
-    if let Err(e) = p.publish(s) {
-        log::error!("publishing the status: {e:?}");
-    }
-}
-
-fn publish_policy(p: &Publisher<PolicyUpdate>, m: &Model) {
+fn publish_policy(out: &mut dyn Outputs, m: &Model) {
     match m.novice.to_bytes() {
-        Ok(bytes) => {
-            let u = PolicyUpdate {
-                header: Header::now(""),
-                model_version: m.version,
-                format: PolicyUpdate::FORMAT_SAFETENSORS_V1.to_owned(),
-                model: bytes,
-            };
-            if let Err(e) = p.publish(u) {
-                log::error!("publishing policy {}: {e:?}", m.version);
-            }
-        }
+        Ok(bytes) => out.policy(PolicyUpdate {
+            header: Header::now(""),
+            model_version: m.version,
+            format: PolicyUpdate::FORMAT_SAFETENSORS_V1.to_owned(),
+            model: bytes,
+        }),
         Err(e) => log::error!("serialising policy {}: {e}", m.version),
     }
 }

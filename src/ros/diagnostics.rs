@@ -48,6 +48,10 @@ pub struct Snapshot<'a> {
     pub expert_age: Option<Duration>,
     pub malformed_messages: u64,
     pub recording: &'a RecordingState,
+    /// Labels the gate wanted that could not be recorded (so are not queries), and that count
+    /// at the previous report.
+    pub labels_unrecorded: u64,
+    pub previous_labels_unrecorded: u64,
     pub last_latency: Option<Duration>,
     pub max_latency: Option<Duration>,
 }
@@ -76,7 +80,36 @@ pub fn build(s: &Snapshot<'_>) -> DiagnosticArray {
             .values()
             .sum::<u64>()
             .min(c.rejected.values().sum::<u64>());
-    let (level, message) = if recent_fallbacks > 0 {
+    let recent_refused = c
+        .refused_observations
+        .saturating_sub(s.previous.refused_observations);
+    let recent_skipped = c.skipped_steps.saturating_sub(s.previous.skipped_steps);
+    let recent_steps = c.steps.saturating_sub(s.previous.steps);
+    let recent_unrecorded = s
+        .labels_unrecorded
+        .saturating_sub(s.previous_labels_unrecorded);
+    let (level, message) = if recent_unrecorded > 0 {
+        (
+            DiagnosticStatus::ERROR,
+            format!(
+                "{recent_unrecorded} expert labels could not be recorded in the last report period (not queries, not in D)"
+            ),
+        )
+    } else if recent_refused > 0 && recent_refused >= recent_steps {
+        (
+            DiagnosticStatus::ERROR,
+            format!(
+                "{recent_refused} observations refused and {recent_steps} steps decided in the last report period"
+            ),
+        )
+    } else if recent_refused > 0 || recent_skipped > 0 {
+        (
+            DiagnosticStatus::WARN,
+            format!(
+                "{recent_refused} observations refused, {recent_skipped} steps never observed in the last report period"
+            ),
+        )
+    } else if recent_fallbacks > 0 {
         (
             DiagnosticStatus::WARN,
             format!("{recent_fallbacks} fallback commands in the last report period"),
@@ -118,6 +151,9 @@ pub fn build(s: &Snapshot<'_>) -> DiagnosticArray {
         kv("expert_command_age_ms", age(s.expert_age)),
         kv("duplicate_observations", c.duplicate_observations),
         kv("out_of_order_observations", c.out_of_order_observations),
+        kv("refused_observations", c.refused_observations),
+        kv("skipped_steps", c.skipped_steps),
+        kv("labels_unrecorded", s.labels_unrecorded),
         kv("stale_commands", c.stale_commands),
         kv("duplicate_commands", c.duplicate_commands),
         kv("early_commands_dropped", c.early_commands_dropped),
@@ -194,6 +230,8 @@ mod tests {
             expert_age: None,
             malformed_messages: 0,
             recording: r,
+            labels_unrecorded: 0,
+            previous_labels_unrecorded: 0,
             last_latency: None,
             max_latency: None,
         }
@@ -225,5 +263,54 @@ mod tests {
         // The same fallback one report later is no longer news.
         let a = build(&snap(&c, &c.clone(), &RecordingState::Off));
         assert_eq!(a.status[0].level, DiagnosticStatus::OK);
+    }
+
+    #[test]
+    fn refused_observations_and_lost_labels_are_not_ok() {
+        let prev = Counters {
+            steps: 5,
+            ..Default::default()
+        };
+        let mut c = Counters {
+            steps: 10,
+            refused_observations: 1,
+            ..Default::default()
+        };
+        // One refused among five decided: WARN.
+        let a = build(&snap(&c, &prev, &RecordingState::Off));
+        assert_eq!(
+            a.status[0].level,
+            DiagnosticStatus::WARN,
+            "{:?}",
+            a.status[0]
+        );
+        // Five refused and none decided (every step got nothing): ERROR.
+        c.steps = 5;
+        c.refused_observations = 5;
+        let a = build(&snap(&c, &prev, &RecordingState::Off));
+        assert_eq!(
+            a.status[0].level,
+            DiagnosticStatus::ERROR,
+            "{:?}",
+            a.status[0]
+        );
+        // Gaps in the step numbers: WARN.
+        let c = Counters {
+            steps: 10,
+            skipped_steps: 3,
+            ..Default::default()
+        };
+        let a = build(&snap(&c, &prev, &RecordingState::Off));
+        assert_eq!(a.status[0].level, DiagnosticStatus::WARN);
+        // A label that could not be recorded: ERROR, once.
+        let c = Counters {
+            steps: 10,
+            ..Default::default()
+        };
+        let mut s = snap(&c, &prev, &RecordingState::Off);
+        s.labels_unrecorded = 2;
+        assert_eq!(build(&s).status[0].level, DiagnosticStatus::ERROR);
+        s.previous_labels_unrecorded = 2;
+        assert_eq!(build(&s).status[0].level, DiagnosticStatus::OK);
     }
 }

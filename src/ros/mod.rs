@@ -7,6 +7,7 @@
 //! Topics and their QoS (relative names, moved by `__ns` and remapping) are in
 //! docs/ARCHITECTURE.md; [`qos`] has them as code.
 
+pub mod arbiter_dds;
 pub mod arbiter_node;
 pub mod arbiter_params;
 pub mod args;

@@ -18,7 +18,7 @@ use std::path::Path;
 
 use super::diagnostics::RecordingState;
 use super::qos;
-use crate::msgs::{Command, Decision, Observation, QueriedSample, RosMessage};
+use crate::msgs::{Command, Decision, EpisodeEvent, Observation, QueriedSample, RosMessage};
 use crate::record::{BagWriter, FileInfo, TopicQos};
 
 /// The resolved topic names the recorder writes to.
@@ -29,6 +29,7 @@ pub struct RecorderTopics {
     pub observation: String,
     pub novice: String,
     pub expert: String,
+    pub episode: String,
 }
 
 /// The arbiter's recorder (see the module docs).
@@ -176,6 +177,17 @@ impl Recorder {
             self.fail(e);
         }
     }
+
+    /// Records an episode event (an END is synced by the [`checkpoint`](Self::checkpoint) that
+    /// follows it).
+    pub fn episode(&mut self, ev: &EpisodeEvent) {
+        let q = qos::as_recorded(&qos::reliable(qos::EPISODE_DEPTH));
+        let topic = self.topics.episode.clone();
+        self.write(&topic, &q, ev, ev.header.stamp.as_nanos());
+    }
+
+    /// Called once a second (temporary: recording does not come back after a failure yet).
+    pub fn retry(&mut self, _now: std::time::Instant) {}
 
     /// Syncs what was written and rewrites metadata.yaml (at each episode end).
     pub fn checkpoint(&mut self) {
