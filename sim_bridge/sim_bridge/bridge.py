@@ -112,6 +112,11 @@ class SimBridge:
     def _on_decision(self, msg: Decision) -> None:
         with self._cv:
             counts = self._counts[msg.episode]
+            if msg.source == Decision.SOURCE_REFUSED:
+                # An observation the arbiter refused (no command): not a step's decision.
+                counts.decisions["refused"] += 1
+                self._cv.notify_all()
+                return
             counts.decisions["all"] += 1
             counts.decisions[msg.source] += 1
             if msg.query:
@@ -218,6 +223,8 @@ class SimBridge:
         t0 = time.monotonic()
         obs = self.task.reset(seed)
         frames = self._frames_for(e)
+        with self._cv:
+            unrecorded_before = int(self._status.labels_unrecorded) if self._status else 0
         self._publish_episode(EpisodeEvent.START, e)
         ret, length, terminated = 0.0, 0, False
         late = 0
@@ -271,9 +278,11 @@ class SimBridge:
                 log.warning("episode %d: %d decisions for %d steps", e, self._counts[e].decisions["all"], length)
         else:
             time.sleep(min(2 * period, 0.1))
+        unrecorded = 0
         with self._cv:
             if self._status is not None:
                 version_after = int(self._status.model_version)
+                unrecorded = max(0, int(self._status.labels_unrecorded) - unrecorded_before)
             counts = self._counts.pop(e, _EpisodeCounts())
             # Drop commands that came for steps already taken (real time: late).
             stale = [key for key in self._commands if key[0] <= e]
@@ -293,6 +302,8 @@ class SimBridge:
             expert_steps=counts.decisions[Decision.SOURCE_EXPERT],
             fallbacks=counts.decisions[Decision.SOURCE_FALLBACK],
             queries=counts.decisions["query"],
+            labels_unrecorded=unrecorded,
+            refused_observations=counts.decisions["refused"],
             model_version=counts.max_version,
             model_version_after=version_after,
             commands=sum(per_step.values()),

@@ -20,7 +20,13 @@ class EpisodeMetrics:
     novice_steps: int = 0
     expert_steps: int = 0
     fallbacks: int = 0
+    # Acknowledged queries: labels on disk (fsynced) before their Decision.
     queries: int = 0
+    # Labels the gate wanted that could not be recorded (full or read-only disk): not queries,
+    # not in D. From the arbiter's status (its count after this episode less the one before).
+    labels_unrecorded: int = 0
+    # Observations the arbiter refused (Decision source REFUSED, no command).
+    refused_observations: int = 0
     # The model version that gated this episode's steps (from the decisions; the largest seen),
     # and the version the arbiter announced after processing the episode's END.
     model_version: int = 0
