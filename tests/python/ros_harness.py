@@ -91,6 +91,7 @@ class ScriptedSim(Node):
         self.ep_pub = self.create_publisher(EpisodeEvent, "episode", reliable(10))
         self.commands: dict = {}
         self.decisions: dict = {}
+        self.refused: list[Decision] = []
         self.duplicates = 0
         self.status: ArbiterStatus | None = None
         self.diagnostics: list[DiagnosticArray] = []
@@ -107,6 +108,10 @@ class ScriptedSim(Node):
         self.commands[key] = m
 
     def _on_dec(self, m: Decision) -> None:
+        if m.source == Decision.SOURCE_REFUSED:
+            # A refused observation's Decision (no command): kept apart from the steps'.
+            self.refused.append(m)
+            return
         key = (m.episode, m.step)
         if key in self.decisions:
             self.duplicates += 1

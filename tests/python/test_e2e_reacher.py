@@ -17,133 +17,25 @@ an expert, and "stays expert-like in every episode". So an episode more than 10 
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 import sys
-import threading
-import time
 from collections import Counter
 from pathlib import Path
 
 import pytest
-import rclpy
-from bagger_msgs.msg import Command, Decision
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
+from bagger_msgs.msg import Decision
 
-from conftest import ROOT
+from loop_harness import Listener, arbiter_available, logs, spawn, start_loop, stop
 from sim_bridge.__main__ import rollout_expert
 from sim_bridge.bags import mcap_files, read_queries
 from sim_bridge.metrics import read_metrics
-from rclpy.qos import HistoryPolicy, QoSProfile  # noqa: E402
-from sim_bridge.ros_common import QOS_COMMAND, QOS_DECISION
 
 EPISODES = 5
-START_ATTEMPTS = 3
 SEED = 100
 EPISODE_MARGIN = 10.0  # any one episode, against the expert alone on the same seed
 MEAN_MARGIN = 5.0  # the mean over the episodes
 NS = "/e2e_reacher"
-BAGGER = ROOT / "target" / "release" / "bagger"
-PARAMS = ROOT / "config" / "reacher.yaml"
-
-
-def arbiter_available() -> str | None:
-    """None when the release binary has a working arbiter; else why not."""
-    if not BAGGER.is_file():
-        return f"{BAGGER} missing: run launch_scripts/setup.sh"
-    out = subprocess.run([str(BAGGER), "arbiter", "--help"], capture_output=True, text=True)
-    if out.returncode != 0 or "--record-dir" not in out.stdout:
-        return "this build's `bagger arbiter` has no --record-dir: the arbiter node is not merged yet"
-    return None
-
-
-class Listener:
-    """One more participant: records every Command and Decision the arbiter publishes."""
-
-    def __init__(self) -> None:
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, args=["e2e", "--ros-args", "-r", f"__ns:={NS}"])
-        self.node = Node("e2e_listener", context=self.ctx)
-        self.commands: Counter = Counter()
-        self.decisions: list[Decision] = []
-        self._lock = threading.Lock()
-        # A deep reader history: lockstep runs at a few ms per step and this Python executor can
-        # fall behind under load; with the nodes' depth (10) its own cache would drop messages
-        # that were delivered (seen: 14-16 commands of one episode).
-        deep_cmd = QoSProfile(depth=100_000, reliability=QOS_COMMAND.reliability,
-                              durability=QOS_COMMAND.durability, history=HistoryPolicy.KEEP_LAST)
-        deep_dec = QoSProfile(depth=100_000, reliability=QOS_DECISION.reliability,
-                              durability=QOS_DECISION.durability, history=HistoryPolicy.KEEP_LAST)
-        self.sub_cmd = self.node.create_subscription(Command, "command", self._on_cmd, deep_cmd)
-        self.sub_dec = self.node.create_subscription(Decision, "decision", self._on_dec, deep_dec)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-        threading.Thread(target=self.executor.spin, daemon=True).start()
-
-    def _on_cmd(self, m: Command) -> None:
-        with self._lock:
-            self.commands[(m.episode, m.step)] += 1
-
-    def _on_dec(self, m: Decision) -> None:
-        with self._lock:
-            self.decisions.append(m)
-
-    def wait_for_arbiter(self, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            n = self.node
-            if (self.sub_cmd.get_publisher_count() >= 1 and self.sub_dec.get_publisher_count() >= 1
-                    # the graph: expert and novice publish, the arbiter listens to both
-                    and n.count_publishers(f"{NS}/expert/command") >= 1
-                    and n.count_publishers(f"{NS}/novice/command") >= 1
-                    and n.count_subscribers(f"{NS}/expert/command") >= 1
-                    and n.count_subscribers(f"{NS}/novice/command") >= 1):
-                return True
-            time.sleep(0.05)
-        return False
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self.ctx.try_shutdown()
-
-
-def expert_matched(arbiter_log: Path, timeout_s: float = 30.0) -> bool:
-    """Whether the arbiter logged that it matched the expert's publisher (it logs that, or that
-    it gave up, after at most its startup_wait_ms, 5 s)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        text = arbiter_log.read_text(errors="replace") if arbiter_log.exists() else ""
-        if "expert publisher on" in text:
-            return True
-        if "announcing anyway" in text:
-            return False
-        time.sleep(0.1)
-    return False
-
-
-def spawn(cmd: list[str], log: Path) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONUNBUFFERED="1", RUST_LOG=os.environ.get("RUST_LOG", "info"))
-    return subprocess.Popen([str(c) for c in cmd], stdout=log.open("w"), stderr=subprocess.STDOUT,
-                            env=env, cwd=ROOT)
-
-
-def stop(p: subprocess.Popen) -> int | None:
-    if p.poll() is None:
-        p.terminate()
-        try:
-            return p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-            return None
-    return p.returncode
-
-
-def logs(tmp: Path) -> str:
-    return "\n".join(f"--- {p.name}\n{p.read_text()[-2500:]}" for p in sorted(tmp.glob("*.log")))
 
 
 @pytest.fixture
@@ -151,28 +43,14 @@ def loop(isolated_dds, tmp_path: Path):
     why = arbiter_available()
     if why:
         pytest.skip(why)
-    common = ["--ros-args", "-r", f"__ns:={NS}"]
-    if PARAMS.is_file():
-        common += ["--params-file", str(PARAMS)]
-    ros = [*common, "-p", "mode:=lockstep", "-p", "seed:=0", "-p", "obs_dim:=10", "-p", "act_dim:=2"]
     record = tmp_path / "record"
-    for attempt in range(1, START_ATTEMPTS + 1):
-        record.mkdir()
-        procs = [
-            spawn([BAGGER, "arbiter", "--record-dir", record, *ros], tmp_path / "arbiter.log"),
-            spawn([BAGGER, "novice", *common], tmp_path / "novice.log"),
-            spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "reacher",
-                   "--ros-args", "-r", f"__ns:={NS}"], tmp_path / "expert.log"),
-        ]
-        if expert_matched(tmp_path / "arbiter.log") or attempt == START_ATTEMPTS:
-            break
-        # RustDDS <-> Fast DDS discovery can miss under load and not recover by waiting
-        # (tests/python/ros_harness.py); a fresh start of the participants does.
-        print(f"[e2e] start {attempt}: the arbiter never matched the expert; restarting the nodes")
-        for p in procs:
-            stop(p)
+
+    def fresh_record() -> None:
         shutil.rmtree(record, ignore_errors=True)
-    listener = Listener()
+        record.mkdir()
+
+    procs = start_loop(tmp_path, NS, "--record-dir", record, before_start=fresh_record)
+    listener = Listener(NS)
     try:
         yield tmp_path, record, listener, procs
     finally:

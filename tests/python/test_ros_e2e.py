@@ -274,10 +274,14 @@ def test_faults_every_step_gets_one_valid_command(ros, tmp_path: Path) -> None:
         # Expert silent.
         d = custom(12, expert=None)
         assert d.source in (Decision.SOURCE_NOVICE, Decision.SOURCE_FALLBACK)
-        # Duplicate and out-of-order observations produce no second command.
+        # Duplicate and out-of-order observations produce no second command, and a Decision
+        # each that says they were refused.
         sim.publish_obs(e, 12)
         sim.publish_obs(e, 3)
         custom(13)
+        assert sim.spin_until(lambda: len(sim.refused) >= 2, 5.0), sim.refused
+        assert [(d.step, d.reason) for d in sim.refused] == [
+            (12, "obs_rejected_duplicate"), (3, "obs_rejected_stale")]
         # The novice is killed mid-episode: the expert takes over.
         nov.kill9()
         time.sleep(0.3)

@@ -1,0 +1,222 @@
+"""The real loop for tests: sim_bridge sim + sim_bridge expert + `bagger novice` + `bagger
+arbiter` (the release binary launch_scripts/setup.sh builds) in one isolated namespace, and a
+listener participant that records every Command and Decision the arbiter publishes.
+
+Used by test_e2e_reacher.py (the happy path) and test_arbiter_faults.py (faults injected into
+the same loop)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import rclpy
+from bagger_msgs.msg import Command, Decision, Observation
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile
+
+from conftest import ROOT
+from sim_bridge.ros_common import QOS_COMMAND, QOS_DECISION, QOS_OBSERVATION
+
+BAGGER = ROOT / "target" / "release" / "bagger"
+PARAMS = ROOT / "config" / "reacher.yaml"
+START_ATTEMPTS = 3
+
+
+def arbiter_available() -> str | None:
+    """None when the release binary has a working arbiter; else why not."""
+    if not BAGGER.is_file():
+        return f"{BAGGER} missing: run launch_scripts/setup.sh"
+    out = subprocess.run([str(BAGGER), "arbiter", "--help"], capture_output=True, text=True)
+    if out.returncode != 0 or "--record-dir" not in out.stdout:
+        return "this build's `bagger arbiter` has no --record-dir: the arbiter node is not merged yet"
+    return None
+
+
+class Listener:
+    """One more participant: records every Command and Decision the arbiter publishes, and can
+    publish observations of its own (a glitching sensor)."""
+
+    def __init__(self, ns: str) -> None:
+        self.ns = ns
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, args=["e2e", "--ros-args", "-r", f"__ns:={ns}"])
+        self.node = Node("e2e_listener", context=self.ctx)
+        self.commands: Counter = Counter()
+        self.command_data: dict = {}
+        self.decisions: list[Decision] = []
+        self.observations: list[tuple[int, int]] = []
+        self._lock = threading.Lock()
+        self._on_observation = None
+        # A deep reader history: lockstep runs at a few ms per step and this Python executor can
+        # fall behind under load; with the nodes' depth (10) its own cache would drop messages
+        # that were delivered (seen: 14-16 commands of one episode).
+        def deep(q: QoSProfile) -> QoSProfile:
+            return QoSProfile(depth=100_000, reliability=q.reliability, durability=q.durability,
+                              history=HistoryPolicy.KEEP_LAST)
+        self.sub_cmd = self.node.create_subscription(Command, "command", self._on_cmd, deep(QOS_COMMAND))
+        self.sub_dec = self.node.create_subscription(Decision, "decision", self._on_dec, deep(QOS_DECISION))
+        self.sub_obs = self.node.create_subscription(Observation, "observation", self._on_obs,
+                                                     deep(QOS_OBSERVATION))
+        self.obs_pub = self.node.create_publisher(Observation, "observation", QOS_OBSERVATION)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        threading.Thread(target=self.executor.spin, daemon=True).start()
+
+    def on_observation(self, callback) -> None:
+        """Calls `callback(listener, msg)` for every observation seen (in the executor thread)."""
+        self._on_observation = callback
+
+    def publish_observation(self, episode: int, step: int, data) -> None:
+        o = Observation()
+        o.header.stamp = self.node.get_clock().now().to_msg()
+        o.episode, o.step, o.data = episode, step, [float(x) for x in data]
+        self.obs_pub.publish(o)
+
+    def _on_cmd(self, m: Command) -> None:
+        with self._lock:
+            self.commands[(m.episode, m.step)] += 1
+            self.command_data[(m.episode, m.step)] = list(m.data)
+
+    def _on_dec(self, m: Decision) -> None:
+        with self._lock:
+            self.decisions.append(m)
+
+    def _on_obs(self, m: Observation) -> None:
+        with self._lock:
+            self.observations.append((m.episode, m.step))
+        if self._on_observation is not None:
+            self._on_observation(self, m)
+
+    def wait_for_arbiter(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        ns = self.ns
+        while time.monotonic() < deadline:
+            n = self.node
+            if (self.sub_cmd.get_publisher_count() >= 1 and self.sub_dec.get_publisher_count() >= 1
+                    # the graph: expert and novice publish, the arbiter listens to both
+                    and n.count_publishers(f"{ns}/expert/command") >= 1
+                    and n.count_publishers(f"{ns}/novice/command") >= 1
+                    and n.count_subscribers(f"{ns}/expert/command") >= 1
+                    and n.count_subscribers(f"{ns}/novice/command") >= 1):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
+def expert_matched(arbiter_log: Path, timeout_s: float = 30.0) -> bool:
+    """Whether the arbiter logged that it matched the expert's publisher (it logs that, or that
+    it gave up, after at most its startup_wait_ms, 5 s)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        text = arbiter_log.read_text(errors="replace") if arbiter_log.exists() else ""
+        if "expert publisher on" in text:
+            return True
+        if "announcing anyway" in text:
+            return False
+        time.sleep(0.1)
+    return False
+
+
+def spawn(cmd: list, log: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1", RUST_LOG=os.environ.get("RUST_LOG", "info"))
+    return subprocess.Popen([str(c) for c in cmd], stdout=log.open("w"), stderr=subprocess.STDOUT,
+                            env=env, cwd=ROOT)
+
+
+def stop(p: subprocess.Popen) -> int | None:
+    if p.poll() is None:
+        p.terminate()
+        try:
+            return p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            return None
+    return p.returncode
+
+
+def kill9(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+
+
+def logs(tmp: Path) -> str:
+    return "\n".join(f"--- {p.name}\n{p.read_text()[-2500:]}" for p in sorted(tmp.glob("*.log")))
+
+
+def ros_args(ns: str, *params: str) -> list[str]:
+    """`--ros-args` for the loop's nodes: the namespace, the Reacher params file, then `-p`s."""
+    out = ["--ros-args", "-r", f"__ns:={ns}"]
+    if PARAMS.is_file():
+        out += ["--params-file", str(PARAMS)]
+    for p in params:
+        out += ["-p", p]
+    return out
+
+
+def start_arbiter(tmp: Path, ns: str, *args, params: tuple = (), prefix: tuple = (),
+                  name: str = "arbiter") -> subprocess.Popen:
+    """`bagger arbiter ARGS` (after `prefix`, e.g. a wrapper that mounts its disk)."""
+    return spawn([*prefix, BAGGER, "arbiter", *args,
+                  *ros_args(ns, "mode:=lockstep", "seed:=0", "obs_dim:=10", "act_dim:=2", *params)],
+                 tmp / f"{name}.log")
+
+
+def start_peers(tmp: Path, ns: str, expert_args: tuple = ()) -> list[subprocess.Popen]:
+    """`bagger novice` and the Reacher expert."""
+    return [
+        spawn([BAGGER, "novice", *ros_args(ns)], tmp / "novice.log"),
+        spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "reacher", *expert_args,
+               "--ros-args", "-r", f"__ns:={ns}"], tmp / "expert.log"),
+    ]
+
+
+def run_sim(tmp: Path, ns: str, episodes: int, *extra, seed: int = 100, name: str = "sim",
+            timeout: float = 300) -> tuple[int | None, Path]:
+    """Runs the Reacher sim for `episodes` (lockstep unless `extra` says otherwise); returns its
+    exit code (None: it did not finish in `timeout`) and its metrics CSV."""
+    csv = tmp / f"{name}.csv"
+    sim = spawn([sys.executable, "-m", "sim_bridge", "sim", "--task", "reacher",
+                 "--episodes", str(episodes), "--seed", str(seed), "--subscribers", "3",
+                 "--csv", csv, *extra, "--ros-args", "-r", f"__ns:={ns}"], tmp / f"{name}.log")
+    try:
+        rc = sim.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        stop(sim)
+        rc = None
+    return rc, csv
+
+
+def start_loop(tmp: Path, ns: str, *arbiter_args, params: tuple = (), prefix: tuple = (),
+               expert_args: tuple = (), before_start=None) -> list[subprocess.Popen]:
+    """Starts the arbiter, the novice and the expert: [arbiter, novice, expert]. When the
+    arbiter logs that it never matched the expert's publisher (the RustDDS <-> Fast DDS
+    discovery miss under load, tests/python/ros_harness.py), all three are started again, at
+    most START_ATTEMPTS times; `before_start` runs before each start (e.g. to make the
+    recording directory)."""
+    procs: list[subprocess.Popen] = []
+    for attempt in range(1, START_ATTEMPTS + 1):
+        if before_start is not None:
+            before_start()
+        procs = [start_arbiter(tmp, ns, *arbiter_args, params=params, prefix=prefix),
+                 *start_peers(tmp, ns, expert_args)]
+        if expert_matched(tmp / "arbiter.log") or attempt == START_ATTEMPTS:
+            break
+        print(f"[loop] start {attempt}: the arbiter never matched the expert; restarting the nodes")
+        for p in procs:
+            stop(p)
+    return procs

@@ -1,0 +1,187 @@
+"""Faults injected into the real loop (sim_bridge sim + expert + `bagger novice` + `bagger
+arbiter`, lockstep Reacher, real DDS in an isolated namespace): what a glitching sensor, a
+read-only or full disk, `kill -9` and a dead expert do to the arbiter.
+
+The same faults are tested without DDS, event by event, in tests/arbiter_node.rs; this file
+checks that the node on DDS behaves as that type does.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from bagger_msgs.msg import Decision
+
+from loop_harness import BAGGER, Listener, arbiter_available, kill9, logs, run_sim, start_loop, stop
+from conftest import ROOT
+from sim_bridge.bags import mcap_files, read_queries
+from sim_bridge.metrics import read_metrics
+
+NS = "/faults"
+IN_TMPFS = ROOT / "tests" / "python" / "in_tmpfs.sh"
+GLITCH_STEP = 4294967295
+
+
+@pytest.fixture
+def loop(isolated_dds, tmp_path: Path):
+    """Starts the loop with the arbiter arguments given; stops everything at the end."""
+    why = arbiter_available()
+    if why:
+        pytest.skip(why)
+    started: list = []
+    listeners: list = []
+
+    def start(*arbiter_args, params: tuple = (), prefix: tuple = (), before_start=None):
+        procs = start_loop(tmp_path, NS, *arbiter_args, params=params, prefix=prefix,
+                           before_start=before_start)
+        started.extend(procs)
+        if not listeners:
+            listeners.append(Listener(NS))
+        assert listeners[0].wait_for_arbiter(60), "the arbiter never came up\n" + logs(tmp_path)
+        return procs, listeners[0]
+
+    try:
+        yield start
+    finally:
+        for listener in listeners:
+            listener.close()
+        for p in started:
+            stop(p)
+
+
+def one_command_per_step(rows, listener: Listener) -> None:
+    for r in rows:
+        assert r["commands"] == r["length"] and r["missing_commands"] == 0, r
+        assert r["decisions"] == r["length"], r
+    steps = sorted((int(r["episode"]), k) for r in rows for k in range(int(r["length"])))
+    assert sorted(listener.commands) == steps
+    assert set(listener.commands.values()) == {1}
+
+
+def test_a_glitched_observation_is_refused_and_the_run_goes_on(loop, tmp_path: Path) -> None:
+    """One extra Observation{episode 2, step 4294967295} in the middle of episode 2 (the
+    user's report: every later observation of the episode was dropped and the sim timed out)."""
+    procs, listener = loop("--record-dir", tmp_path / "record")
+    injected = []
+
+    def glitch(lst: Listener, m) -> None:
+        if (m.episode, m.step) == (2, 4) and not injected:
+            injected.append(True)
+            lst.publish_observation(2, GLITCH_STEP, m.data)
+
+    listener.on_observation(glitch)
+    rc, csv = run_sim(tmp_path, NS, 4, "--first-episode", "0", "--step-timeout", "5")
+    assert rc == 0, logs(tmp_path)
+    assert injected, "the glitch was published"
+    rows = read_metrics(csv)
+    assert [int(r["episode"]) for r in rows] == [0, 1, 2, 3]
+    one_command_per_step(rows, listener)
+    assert [int(r["refused_observations"]) for r in rows] == [0, 0, 1, 0]
+    refused = [d for d in listener.decisions if d.source == Decision.SOURCE_REFUSED]
+    assert [(d.episode, d.step, d.reason) for d in refused] == [
+        (2, GLITCH_STEP, "obs_rejected_out_of_window")]
+    # Every observation got exactly one Decision.
+    per_obs = Counter((d.episode, d.step) for d in listener.decisions)
+    assert per_obs == Counter(listener.observations), "one Decision per observation"
+    for p in procs:
+        assert p.poll() is None, logs(tmp_path)
+
+
+def test_a_read_only_disk_acknowledges_no_query(loop, tmp_path: Path) -> None:
+    """The recording directory is on a read-only file system (root writes through chmod, so a
+    read-only mount): no Decision says query=true, D stays empty (the bag and D agree), the
+    labels are counted as unrecorded."""
+    record = tmp_path / "record"
+    prefix = (IN_TMPFS, "64k", "ro", record, tmp_path / "record-copy", "--")
+    procs, listener = loop("--record-dir", record, prefix=prefix)
+    rc, csv = run_sim(tmp_path, NS, 2, "--first-episode", "0")
+    assert rc == 0, logs(tmp_path)
+    rows = read_metrics(csv)
+    one_command_per_step(rows, listener)
+    assert not any(d.query for d in listener.decisions), "a query acknowledged without a disk"
+    assert sum(int(r["queries"]) for r in rows) == 0
+    # No model can be trained on nothing: the expert labels every step, none recorded.
+    assert [int(r["labels_unrecorded"]) for r in rows] == [int(r["length"]) for r in rows]
+    text = (tmp_path / "arbiter.log").read_text()
+    assert "Read-only file system" in text, text[-3000:]
+
+
+def test_a_full_disk_acknowledges_only_what_is_on_disk(loop, tmp_path: Path) -> None:
+    """The recording directory fills up mid-run (a 64 kB file system, DAgger labelling every
+    step): every Decision with query=true is in the bag afterwards, the rest is counted."""
+    record = tmp_path / "record"
+    copy = tmp_path / "record-copy"
+    prefix = (IN_TMPFS, "64k", "rw", record, copy, "--")
+    procs, listener = loop("--record-dir", record, params=("gate:=dagger",), prefix=prefix)
+    rc, csv = run_sim(tmp_path, NS, 6, "--first-episode", "0")
+    assert rc == 0, logs(tmp_path)
+    stop(procs[0])  # the wrapper copies the bag out once the arbiter has closed it
+    rows = read_metrics(csv)
+    one_command_per_step(rows, listener)
+    acked = Counter((d.episode, d.step) for d in listener.decisions if d.query)
+    on_disk = Counter((q.episode, q.step) for q in read_queries(mcap_files(copy)))
+    unrecorded = sum(int(r["labels_unrecorded"]) for r in rows)
+    assert unrecorded > 0, "the disk never filled: make it smaller"
+    assert len(acked) > 0, "nothing was recorded before the disk filled"
+    assert on_disk == acked, (len(on_disk), len(acked))
+    assert sum(int(r["queries"]) for r in rows) == sum(acked.values())
+    # DAgger labels every step: each was either recorded or counted as lost.
+    assert sum(acked.values()) + unrecorded == sum(int(r["length"]) for r in rows)
+
+
+def test_kill_9_then_resume_continues_with_the_next_episode(loop, tmp_path: Path) -> None:
+    record = tmp_path / "record"
+    procs, listener = loop("--record-dir", record)
+    rc, csv1 = run_sim(tmp_path, NS, 3, "--first-episode", "0", name="sim1")
+    assert rc == 0, logs(tmp_path)
+    kill9(procs[0])
+    first = read_queries(mcap_files(record))
+    assert first, "queries recorded before the crash"
+    for p in procs[1:]:
+        stop(p)
+    procs2, listener2 = loop("--resume", record)
+    # No --first-episode: the sim continues after the arbiter's last_episode_processed.
+    rc, csv2 = run_sim(tmp_path, NS, 2, name="sim2")
+    assert rc == 0, logs(tmp_path)
+    rows = read_metrics(csv2)
+    assert [int(r["episode"]) for r in rows] == [3, 4], "resume continues after episode 2"
+    stop(procs2[0])
+    keys = Counter((q.episode, q.step) for q in read_queries(mcap_files(record)))
+    assert max(keys.values()) == 1, "an (episode, step) recorded twice"
+    assert {e for e, _ in keys} <= {0, 1, 2, 3, 4}
+    text = (tmp_path / "arbiter.log").read_text()
+    assert f"resumed {len(first)} queries, last episode 2" in text, text[-3000:]
+
+
+def test_a_dead_expert_gets_zero_torque(loop, tmp_path: Path) -> None:
+    """The expert is killed after episode 0: every later step the novice may not take gets the
+    zero command (Reacher is torque-controlled: holding the last torque is not safe)."""
+    procs, listener = loop("--record-dir", tmp_path / "record", params=("expert_timeout_ms:=100.0",))
+    rc, _ = run_sim(tmp_path, NS, 1, "--first-episode", "0", name="sim1")
+    assert rc == 0, logs(tmp_path)
+    kill9(procs[2])
+    rc, csv = run_sim(tmp_path, NS, 1, "--first-episode", "1", "--wait-topics", "novice/command",
+                      "--subscribers", "2", name="sim2")
+    assert rc == 0, logs(tmp_path)
+    rows = read_metrics(csv)
+    assert int(rows[0]["commands"]) == int(rows[0]["length"])
+    fallback = [d for d in listener.decisions if d.episode == 1 and d.source == Decision.SOURCE_FALLBACK]
+    assert fallback, "no fallback without an expert"
+    for d in fallback:
+        assert d.reason == "expert_missing", d.reason
+        assert listener.command_data[(d.episode, d.step)] == [0.0, 0.0]
+    assert int(rows[0]["fallbacks"]) == len(fallback)
+
+
+def test_bad_parameters_exit_with_one_line(isolated_dds) -> None:
+    """The user's list: each exits non-zero, before DDS, with one line naming the parameter."""
+    for name, value in [("expert_timeout_ms", "1e300"), ("obs_dim", "0"), ("tau", "-1.0"),
+                        ("k", "1e308"), ("novelty_std", "-1.0"), ("gp_inducing", "0")]:
+        out = subprocess.run([str(BAGGER), "arbiter", "--ros-args", "-p", f"{name}:={value}"],
+                             capture_output=True, text=True, timeout=30)
+        assert out.returncode not in (0, 101), (name, out.returncode, out.stderr)
+        lines = [line for line in out.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and name in lines[0], (name, out.stderr)
