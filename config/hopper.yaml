@@ -17,7 +17,15 @@
     novice_hidden: [32, 32]
     novice_timeout_ms: 20.0
     expert_timeout_ms: 500.0
-    fallback: hold
+    # Torque-controlled: zero torque is the safe command when no valid one arrives in time
+    # (hold would re-send the last torque). safe_command: [..] with fallback: safe_command
+    # sends a fixed command instead.
+    fallback: zero
+    # mode realtime only: the latest a step's command goes out after its observation.
+    # Hopper steps at 125 Hz (8 ms period); the rest of the period is for the transit back to the robot.
+    step_deadline_ms: 6.0
+    # An observation more steps than this past its episode's last one is refused as a glitch.
+    step_window: 1000
     # The GP in the loop: exact up to 300 samples, then sparse (256 inducing points) with
     # hyperparameters fitted on 300 of them: about 0.5 s per retrain at 8000 samples.
     gp_exact_max: 300

@@ -18,7 +18,15 @@
     novice_hidden: [16, 16]
     novice_timeout_ms: 20.0
     expert_timeout_ms: 500.0
-    fallback: hold
+    # Torque-controlled: zero torque is the safe command when no valid one arrives in time
+    # (hold would re-send the last torque). safe_command: [..] with fallback: safe_command
+    # sends a fixed command instead.
+    fallback: zero
+    # mode realtime only: the latest a step's command goes out after its observation.
+    # Reacher steps at 50 Hz (20 ms period); the rest of the period is for the transit back to the robot.
+    step_deadline_ms: 15.0
+    # An observation more steps than this past its episode's last one is refused as a glitch.
+    step_window: 1000
     # Beyond the paper: a state far from D is unsafe (src/core/novelty.rs). 0 gives the
     # paper's gate; measured on Reacher it cut the worst episode from -55.6 to -8.9.
     novelty_std: 0.1

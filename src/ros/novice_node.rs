@@ -15,7 +15,7 @@ use futures::StreamExt;
 use ros2_client::{NodeOptions, ParameterValue};
 
 use super::args::{NodeIdentity, RosArgs};
-use super::params::{ParamSet, ParamSpec};
+use super::params::{Constraint, ParamSet, ParamSpec, Range};
 use super::{init_logging, open_node, publisher, qos, subscription, RosError, Spinner};
 use crate::core::policy::NovicePolicy;
 use crate::msgs::{Command, Header, Observation, PolicyUpdate};
@@ -32,12 +32,14 @@ pub fn param_specs() -> Vec<ParamSpec> {
             default: P::Integer(0),
             description: "observation length the policy is fed (0: the policy's own)",
             runtime: false,
+            constraint: Constraint::num(Range::closed(0.0, 65536.0)),
         },
         ParamSpec {
             name: "frame_id",
             default: P::String(String::new()),
             description: "frame_id of the commands' headers (empty: the observation's)",
             runtime: false,
+            constraint: Constraint::Any,
         },
     ]
 }
