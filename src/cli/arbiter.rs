@@ -3,10 +3,15 @@
 use std::path::PathBuf;
 
 use bagger::ros::arbiter_node::{run_arbiter, ArbiterOptions};
+use bagger::ros::arbiter_params;
 
 /// Options of `bagger arbiter`. ROS arguments follow `--ros-args`
 /// (`-r __ns:=/robot1 -r __node:=name -r from:=to -p tau:=0.2 --params-file FILE`).
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Run with --help for the declared parameters (-p NAME:=VALUE).",
+    after_long_help = arbiter_params::help_text()
+)]
 pub struct Args {
     /// Bag directory to record queries to (overrides the record_dir parameter).
     #[arg(long)]
@@ -22,7 +27,18 @@ pub struct Args {
     pub ros_args: Vec<String>,
 }
 
+/// Exit code of a command line whose parameters are refused (clap's for a usage error).
+pub const BAD_PARAMETERS: i32 = 2;
+
 pub fn run(args: Args) -> anyhow::Result<()> {
+    // Read and check every parameter before anything opens DDS: a bad value costs nothing and
+    // ends the process with one line on stderr that names the parameter.
+    if args.ros_args.first().is_none_or(|a| a == "--ros-args") {
+        if let Err(e) = arbiter_params::load_settings(&args.ros_args) {
+            eprintln!("bagger arbiter: {}", one_line(&e.to_string()));
+            std::process::exit(BAD_PARAMETERS);
+        }
+    }
     let argv = args.ros_args.clone();
     super::run_node(
         "bagger arbiter",
@@ -34,4 +50,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             argv,
         }),
     )
+}
+
+/// `s` on one line (a YAML error may span several).
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
 }
