@@ -119,14 +119,16 @@ fn judge(
                 .unwrap_or_default();
             Some(format!("{what}: PANIC {msg}"))
         }
-        Ok(Err(e)) if !e.contains(spec.name) => Some(format!("{what}: error names no {}: {e}", spec.name)),
+        Ok(Err(e)) if !e.contains(spec.name) => {
+            Some(format!("{what}: error names no {}: {e}", spec.name))
+        }
         Ok(Err(e)) if e.contains('\n') => Some(format!("{what}: error spans lines: {e}")),
         Ok(Err(_)) => None,
         Ok(Ok(p)) => match p.get(spec.name) {
             None => Some(format!("{what}: accepted, but {} is gone", spec.name)),
-            Some(v) if std::mem::discriminant(v) != std::mem::discriminant(&spec.default) => {
-                Some(format!("{what}: accepted as {v:?}, not of the declared type"))
-            }
+            Some(v) if std::mem::discriminant(v) != std::mem::discriminant(&spec.default) => Some(
+                format!("{what}: accepted as {v:?}, not of the declared type"),
+            ),
             Some(v) => spec
                 .check(v)
                 .err()
@@ -193,7 +195,10 @@ fn every_arbiter_parameter_against_hostile_values() {
         failures.join("\n")
     );
     // The test can fail both ways: some values are good ones ("1", "0.0" for many).
-    assert!(accepted > 0 && accepted < tried, "{accepted} of {tried} accepted");
+    assert!(
+        accepted > 0 && accepted < tried,
+        "{accepted} of {tried} accepted"
+    );
     eprintln!("{tried} loads, {accepted} accepted, none panicked");
 }
 
@@ -250,8 +255,9 @@ fn every_novice_parameter_against_hostile_values() {
                 let problem = judge(
                     spec,
                     || {
-                        let p = ParamSet::load(&specs, &[src.clone()], "/bagger_novice")
-                            .map_err(|e| e.to_string())?;
+                        let p =
+                            ParamSet::load(&specs, std::slice::from_ref(&src), "/bagger_novice")
+                                .map_err(|e| e.to_string())?;
                         // What the node reads from them.
                         p.usize("obs_dim").map_err(|e| e.to_string())?;
                         p.string("frame_id").map_err(|e| e.to_string())?;
@@ -407,6 +413,10 @@ fn help_lists_every_parameter() {
             spec.constraint.text()
         );
         assert!(help.contains(&line), "--help lacks {line:?}");
-        assert!(help.contains(spec.description), "--help lacks {}", spec.name);
+        assert!(
+            help.contains(spec.description),
+            "--help lacks {}",
+            spec.name
+        );
     }
 }

@@ -395,7 +395,9 @@ impl Settings {
                 ));
             }
         }
-        if let Some(i) = (0..act_dim).find(|&i| !(low[i] < high[i])) {
+        if let Some(i) =
+            (0..act_dim).find(|&i| low[i].partial_cmp(&high[i]) != Some(std::cmp::Ordering::Less))
+        {
             return Err(bad(
                 "action_low, action_high",
                 format!("element {i}: low {} is not below high {}", low[i], high[i]),
@@ -844,7 +846,7 @@ mod tests {
             std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
         let table = markdown_table();
         assert!(
-            readme.contains(&format!("## Parameters\n")) && readme.contains(&table),
+            readme.contains("## Parameters\n") && readme.contains(&table),
             "README.md's Parameters table differs from param_specs(); it should read:\n{table}"
         );
         let help = help_text();

@@ -228,7 +228,7 @@ impl Constraint {
     pub fn text(&self) -> String {
         match self {
             Constraint::Any => "any".into(),
-            Constraint::Number { range, unit } if unit.is_empty() => range.to_string(),
+            Constraint::Number { range, unit: "" } => range.to_string(),
             Constraint::Number { range, unit } => format!("{range} {unit}"),
             Constraint::OneOf(names) => names.join(", "),
             Constraint::Array {
