@@ -15,15 +15,23 @@
 //!
 //! Durability: [`BagWriter::sync`] finishes the open chunk and fsyncs the file; the arbiter calls
 //! it after each query and before the Decision that acknowledges the query is published. The
-//! reader ([`read_bag`]) takes every complete record of a file cut off by a crash.
+//! reader ([`read_bag`], [`resume`]) takes every complete record of a file cut off by a crash
+//! and stops at a chunk whose CRC does not match; [`recover_bag`] (`bagger recover`) rewrites
+//! such files as complete MCAP files that the seeking readers open.
 
 mod cdr;
 mod reader;
+mod recover;
 mod writer;
 
 pub use cdr::{decode, encode, CDR_LE_HEADER};
-pub use reader::{read_bag, read_file, read_queries, BagContents, FileInfo, RecordedMessage};
-pub use writer::{schema_text, BagWriter, TopicQos};
+pub use reader::{
+    bag_files, read_bag, read_file, read_queries, resume, scan_bytes, scan_contents, scan_file,
+    BagContents, FileInfo, FileReport, FileScan, FileState, RecordedMessage, Resume, SchemaRecord,
+    EPISODE_TOPIC,
+};
+pub use recover::{recover_bag, recover_file, FileRecovery, Recovery};
+pub use writer::{schema_text, write_bag_metadata, BagWriter, TopicQos};
 
 use std::path::PathBuf;
 
@@ -51,4 +59,6 @@ pub enum RecordError {
     Cdr(String),
     #[error("the writer was already closed")]
     Closed,
+    #[error("{path}: {reason}")]
+    Corrupt { path: PathBuf, reason: String },
 }

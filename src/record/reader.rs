@@ -1,12 +1,22 @@
-//! Reading bags back, including files cut off by a crash.
+//! Reading bags back, including files cut off by a crash or damaged on disk.
+//!
+//! Every file is walked record by record from its start ([`scan_file`]): the reader keeps each
+//! complete record, checks every chunk's CRC (mcap 0.26's `MessageStream` checks them only with
+//! `Options::ValidateChunkCrcs`, and then only after it has yielded the chunk's messages, so the
+//! walk here buffers a chunk's records and keeps them only when the whole chunk is good), and
+//! stops at the first record that is cut off (a crash) or damaged (a bad chunk).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt;
 use std::path::{Path, PathBuf};
 
-use mcap::MessageStream;
+use mcap::records::{self, MessageHeader, Record};
 
 use super::{decode, RecordError, QUERIES_TOPIC};
-use crate::msgs::{QueriedSample, RosMessage};
+use crate::msgs::{EpisodeEvent, QueriedSample, RosMessage};
+
+/// The topic name episode events are recorded under (relative names are resolved by the node).
+pub const EPISODE_TOPIC: &str = "episode";
 
 /// One message read from a bag.
 #[derive(Debug, Clone)]
@@ -33,6 +43,24 @@ impl RecordedMessage {
         }
         decode(&self.data)
     }
+
+    /// On the topic whose relative name is `relative` (after any namespace), of type `M`.
+    fn is<M: RosMessage>(&self, relative: &str) -> bool {
+        self.type_name == M::type_name()
+            && (self.topic == relative || self.topic.ends_with(&format!("/{relative}")))
+    }
+}
+
+/// How a file of a bag ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FileState {
+    /// Data end, summary, footer and end magic: closed properly.
+    Complete,
+    /// It ends before its footer (a crash, a full disk): every complete record was read.
+    CutOff,
+    /// A chunk whose CRC does not match (or a record that does not parse) starts at byte
+    /// `offset`; reading stopped there.
+    BadChunk { offset: u64 },
 }
 
 /// What one file of a bag holds, for `metadata.yaml`.
@@ -44,100 +72,257 @@ pub struct FileInfo {
     pub end_ns: u64,
     /// topic -> (type, offered_qos_profiles, count).
     pub topics: BTreeMap<String, (String, String, u64)>,
-    /// The file ended before its footer (a crash): only its complete records were read.
+    /// `state` is not `Complete`: only the complete, valid records before the damage were read.
     pub truncated: bool,
+    pub state: FileState,
 }
 
-/// Everything in a bag directory, file by file in name order.
-#[derive(Debug, Clone, Default)]
-pub struct BagContents {
-    pub files: Vec<FileInfo>,
-    pub messages: Vec<RecordedMessage>,
+/// A schema record as found in a file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SchemaRecord {
+    pub id: u16,
+    pub name: String,
+    pub encoding: String,
+    pub data: Vec<u8>,
 }
 
-/// Reads one MCAP file, tolerating a missing end: returns the messages of every complete record
-/// and whether the file was cut off.
-pub fn read_file(path: &Path) -> Result<(FileInfo, Vec<RecordedMessage>), RecordError> {
-    let buf = std::fs::read(path).map_err(|source| RecordError::Io {
+/// Everything one walk over a file found (what `bagger recover` copies).
+#[derive(Debug, Clone)]
+pub struct FileScan {
+    pub state: FileState,
+    /// The file has its data end, and ends with the magic (whatever happened before).
+    pub ended: bool,
+    pub schemas: BTreeMap<u16, SchemaRecord>,
+    pub channels: BTreeMap<u16, records::Channel>,
+    /// Every message of a complete, valid record, in file order.
+    pub messages: Vec<(MessageHeader, Vec<u8>)>,
+    /// Metadata records of the data section (e.g. `rosbag2`).
+    pub metadata: Vec<records::Metadata>,
+    /// Byte offsets of the bad chunks met (at most one unless reading on past them).
+    pub bad_chunks: Vec<u64>,
+}
+
+impl FileScan {
+    fn empty() -> FileScan {
+        FileScan {
+            state: FileState::CutOff,
+            ended: false,
+            schemas: BTreeMap::new(),
+            channels: BTreeMap::new(),
+            messages: Vec::new(),
+            metadata: Vec::new(),
+            bad_chunks: Vec::new(),
+        }
+    }
+}
+
+const RECORD_PREFIX: usize = 9; // opcode + u64 length
+
+/// Walks an MCAP file's records from its start. A cut-off record ends the walk (`CutOff`); a
+/// chunk with a bad CRC (or any record that does not parse or contradicts an earlier one) ends
+/// it too (`BadChunk`), unless `read_past_bad_chunks`: then it is skipped and the walk goes on
+/// when the record's framing (its length) leaves a next record. `Err` when the bytes are not an
+/// MCAP file at all.
+pub fn scan_bytes(buf: &[u8], read_past_bad_chunks: bool) -> Result<FileScan, String> {
+    let mut scan = FileScan::empty();
+    let magic = mcap::MAGIC;
+    if buf.len() < magic.len() {
+        if magic.starts_with(buf) {
+            return Ok(scan); // cut off inside the magic
+        }
+        return Err("not an MCAP file (no magic)".into());
+    }
+    if &buf[..magic.len()] != magic {
+        return Err("not an MCAP file (no magic)".into());
+    }
+    let mut pos = magic.len();
+    while buf.len() - pos >= RECORD_PREFIX {
+        let opcode = buf[pos];
+        let mut len_bytes = [0u8; 8];
+        len_bytes.copy_from_slice(&buf[pos + 1..pos + RECORD_PREFIX]);
+        let len = u64::from_le_bytes(len_bytes);
+        let body_start = pos + RECORD_PREFIX;
+        if len > (buf.len() - body_start) as u64 {
+            break; // cut off in the body (or a chunk still open: its length is a placeholder)
+        }
+        let body = &buf[body_start..body_start + len as usize];
+        let offset = pos as u64;
+        pos = body_start + len as usize;
+        let good = match mcap::parse_record(opcode, body) {
+            Ok(Record::DataEnd(_)) => {
+                scan.ended = buf.len() >= pos + magic.len() && buf.ends_with(magic);
+                if scan.ended && scan.bad_chunks.is_empty() {
+                    scan.state = FileState::Complete;
+                }
+                return Ok(scan);
+            }
+            Ok(Record::Chunk { header, data }) => take_chunk(&mut scan, header, &data),
+            Ok(rec) => take(&mut scan, rec),
+            Err(_) => false,
+        };
+        if !good {
+            if scan.bad_chunks.is_empty() {
+                scan.state = FileState::BadChunk { offset };
+            }
+            scan.bad_chunks.push(offset);
+            if !read_past_bad_chunks {
+                return Ok(scan);
+            }
+        }
+    }
+    Ok(scan) // no data end: cut off
+}
+
+/// Reads a chunk's records and keeps them only when the whole chunk reads and its CRC matches.
+fn take_chunk(scan: &mut FileScan, header: records::ChunkHeader, data: &[u8]) -> bool {
+    if header.uncompressed_crc == 0 {
+        // A CRC of 0 means "not computed" to MCAP readers; bagger's writer always computes it.
+        log::warn!("a chunk without a CRC: its contents are not checked");
+    }
+    let Ok(reader) = mcap::read::ChunkReader::new(header, data) else {
+        return false;
+    };
+    let mut staged = FileScan {
+        schemas: scan.schemas.clone(),
+        channels: scan.channels.clone(),
+        ..FileScan::empty()
+    };
+    for r in reader {
+        let Ok(rec) = r else { return false };
+        if !take(&mut staged, rec) {
+            return false;
+        }
+    }
+    scan.schemas = staged.schemas;
+    scan.channels = staged.channels;
+    scan.metadata.extend(staged.metadata);
+    scan.messages.extend(staged.messages);
+    true
+}
+
+/// Takes one record. `false`: it contradicts the file (a redefined schema or channel, a channel
+/// without its schema, a message without its channel).
+fn take(scan: &mut FileScan, rec: Record<'_>) -> bool {
+    match rec {
+        Record::Schema { header, data } => {
+            let s = SchemaRecord {
+                id: header.id,
+                name: header.name,
+                encoding: header.encoding,
+                data: data.into_owned(),
+            };
+            match scan.schemas.get(&s.id) {
+                Some(old) => *old == s,
+                None => {
+                    scan.schemas.insert(s.id, s);
+                    true
+                }
+            }
+        }
+        Record::Channel(c) => {
+            if c.schema_id != 0 && !scan.schemas.contains_key(&c.schema_id) {
+                return false;
+            }
+            match scan.channels.get(&c.id) {
+                Some(old) => *old == c,
+                None => {
+                    scan.channels.insert(c.id, c);
+                    true
+                }
+            }
+        }
+        Record::Message { header, data } => {
+            if !scan.channels.contains_key(&header.channel_id) {
+                return false;
+            }
+            scan.messages.push((header, data.into_owned()));
+            true
+        }
+        Record::Metadata(m) => {
+            scan.metadata.push(m);
+            true
+        }
+        _ => true,
+    }
+}
+
+fn read_bytes(path: &Path) -> Result<Vec<u8>, RecordError> {
+    std::fs::read(path).map_err(|source| RecordError::Io {
         path: path.to_owned(),
         source,
-    })?;
+    })
+}
+
+/// [`scan_bytes`] on a file.
+pub fn scan_file(path: &Path, read_past_bad_chunks: bool) -> Result<FileScan, RecordError> {
+    let buf = read_bytes(path)?;
+    scan_bytes(&buf, read_past_bad_chunks).map_err(|reason| RecordError::Corrupt {
+        path: path.to_owned(),
+        reason,
+    })
+}
+
+/// The messages and the [`FileInfo`] of a scanned file called `name`.
+pub fn scan_contents(name: &str, scan: &FileScan) -> (FileInfo, Vec<RecordedMessage>) {
+    let mut info = FileInfo {
+        path: name.to_owned(),
+        start_ns: u64::MAX,
+        end_ns: 0,
+        topics: BTreeMap::new(),
+        truncated: scan.state != FileState::Complete,
+        state: scan.state,
+    };
+    let mut out = Vec::with_capacity(scan.messages.len());
+    for (h, data) in &scan.messages {
+        let Some(c) = scan.channels.get(&h.channel_id) else {
+            continue; // take() admits no such message
+        };
+        let type_name = scan
+            .schemas
+            .get(&c.schema_id)
+            .map(|s| s.name.clone())
+            .unwrap_or_default();
+        let qos = c
+            .metadata
+            .get("offered_qos_profiles")
+            .cloned()
+            .unwrap_or_default();
+        let e = info
+            .topics
+            .entry(c.topic.clone())
+            .or_insert_with(|| (type_name.clone(), qos, 0));
+        e.2 += 1;
+        info.start_ns = info.start_ns.min(h.log_time);
+        info.end_ns = info.end_ns.max(h.log_time);
+        out.push(RecordedMessage {
+            topic: c.topic.clone(),
+            type_name,
+            log_time_ns: h.log_time,
+            publish_time_ns: h.publish_time,
+            data: data.clone(),
+        });
+    }
+    if info.start_ns == u64::MAX {
+        info.start_ns = 0;
+    }
+    (info, out)
+}
+
+/// Reads one MCAP file, tolerating a missing end and stopping at a bad chunk: returns the
+/// messages of every complete, valid record before it, and how the file ended.
+pub fn read_file(path: &Path) -> Result<(FileInfo, Vec<RecordedMessage>), RecordError> {
+    let scan = scan_file(path, false)?;
     let name = path
         .file_name()
         .and_then(|n| n.to_str())
         .unwrap_or_default()
         .to_owned();
-    let mut info = FileInfo {
-        path: name,
-        start_ns: u64::MAX,
-        end_ns: 0,
-        topics: BTreeMap::new(),
-        truncated: false,
-    };
-    let mut out = Vec::new();
-    let complete = buf.len() >= 8 && buf.ends_with(mcap::MAGIC);
-    let stream = MessageStream::new_with_options(&buf, mcap::read::Options::IgnoreEndMagic.into());
-    match stream {
-        Ok(stream) => {
-            for m in stream {
-                match m {
-                    Ok(m) => {
-                        let type_name = m
-                            .channel
-                            .schema
-                            .as_ref()
-                            .map(|s| s.name.clone())
-                            .unwrap_or_default();
-                        let qos = m
-                            .channel
-                            .metadata
-                            .get("offered_qos_profiles")
-                            .cloned()
-                            .unwrap_or_default();
-                        let e = info
-                            .topics
-                            .entry(m.channel.topic.clone())
-                            .or_insert_with(|| (type_name.clone(), qos, 0));
-                        e.2 += 1;
-                        info.start_ns = info.start_ns.min(m.log_time);
-                        info.end_ns = info.end_ns.max(m.log_time);
-                        out.push(RecordedMessage {
-                            topic: m.channel.topic.clone(),
-                            type_name,
-                            log_time_ns: m.log_time,
-                            publish_time_ns: m.publish_time,
-                            data: m.data.into_owned(),
-                        });
-                    }
-                    Err(e) => {
-                        if complete {
-                            return Err(e.into());
-                        }
-                        // A record cut off by the crash: everything before it is good.
-                        info.truncated = true;
-                        break;
-                    }
-                }
-            }
-        }
-        Err(e) => {
-            if complete {
-                return Err(e.into());
-            }
-            info.truncated = true; // not even a full header: an empty file
-        }
-    }
-    if !complete {
-        info.truncated = true;
-    }
-    if info.start_ns == u64::MAX {
-        info.start_ns = 0;
-    }
-    Ok((info, out))
+    Ok(scan_contents(&name, &scan))
 }
 
-/// The `.mcap` files of a bag directory, in the order they were written.
-fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, RecordError> {
+/// The `.mcap` files of a bag directory, in the order they were written (`NAME.mcap.orig`
+/// backups and temporary files are not bag files).
+pub fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, RecordError> {
     let rd = std::fs::read_dir(dir).map_err(|source| RecordError::Dir {
         path: dir.to_owned(),
         source,
@@ -146,6 +331,11 @@ fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, RecordError> {
         .filter_map(|e| e.ok())
         .map(|e| e.path())
         .filter(|p| p.extension().and_then(|x| x.to_str()) == Some("mcap"))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| !n.starts_with('.'))
+        })
         .map(|p| {
             let stem = p
                 .file_stem()
@@ -164,34 +354,48 @@ fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, RecordError> {
     Ok(files.into_iter().map(|(_, _, p)| p).collect())
 }
 
-/// Reads every file of a bag directory.
+/// Everything in a bag directory, file by file in name order.
+#[derive(Debug, Clone, Default)]
+pub struct BagContents {
+    pub files: Vec<FileInfo>,
+    pub messages: Vec<RecordedMessage>,
+    /// Where each file's messages start in `messages` (one entry per file).
+    pub file_starts: Vec<usize>,
+}
+
+/// Reads every file of a bag directory (each up to its first cut-off or bad record).
 pub fn read_bag(dir: &Path) -> Result<BagContents, RecordError> {
     let mut out = BagContents::default();
     for f in bag_files(dir)? {
         let (info, msgs) = read_file(&f)?;
-        if info.truncated {
-            log::warn!(
+        match info.state {
+            FileState::Complete => {}
+            FileState::CutOff => log::warn!(
                 "{}: cut off (no footer); read its {} complete messages",
                 f.display(),
                 msgs.len()
-            );
+            ),
+            FileState::BadChunk { offset } => log::warn!(
+                "{}: bad chunk at byte {offset}; read the {} messages before it",
+                f.display(),
+                msgs.len()
+            ),
         }
         out.files.push(info);
+        out.file_starts.push(out.messages.len());
         out.messages.extend(msgs);
     }
     Ok(out)
 }
 
-/// The queries recorded in a bag (the training set D, in recording order), skipping messages
-/// that do not decode. Returns the bag's contents too, for a writer that carries on.
+/// The queries recorded in a bag (in recording order), skipping messages that do not decode.
+/// Returns the bag's contents too, for a writer that carries on. [`resume`] also drops
+/// duplicates and says what it found.
 pub fn read_queries(dir: &Path) -> Result<(Vec<QueriedSample>, BagContents), RecordError> {
     let bag = read_bag(dir)?;
     let mut qs = Vec::new();
     for m in &bag.messages {
-        if m.type_name != QueriedSample::type_name() {
-            continue;
-        }
-        if !(m.topic == QUERIES_TOPIC || m.topic.ends_with(&format!("/{QUERIES_TOPIC}"))) {
+        if !m.is::<QueriedSample>(QUERIES_TOPIC) {
             continue;
         }
         match m.decode::<QueriedSample>() {
@@ -200,6 +404,111 @@ pub fn read_queries(dir: &Path) -> Result<(Vec<QueriedSample>, BagContents), Rec
         }
     }
     Ok((qs, bag))
+}
+
+/// What [`resume`] found in one file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FileReport {
+    pub name: String,
+    pub state: FileState,
+    /// Queries of this file in [`Resume::queries`] (after dropping duplicates).
+    pub queries_kept: usize,
+}
+
+/// A bag read back to carry on recording into it.
+#[derive(Debug, Clone)]
+pub struct Resume {
+    /// The training set D: unique (episode, step), the first recording kept, in bag order.
+    pub queries: Vec<QueriedSample>,
+    /// For the writer that carries on ([`super::BagWriter::create`]).
+    pub files: Vec<FileInfo>,
+    /// The highest episode seen, over END events and queries.
+    pub last_episode: Option<u32>,
+    pub report: Vec<FileReport>,
+}
+
+/// Reads a bag to carry on: every file is read up to its end, its cut-off point, or its first
+/// bad chunk (CRCs are checked); queries are deduplicated by (episode, step).
+pub fn resume(dir: &Path) -> Result<Resume, RecordError> {
+    let bag = read_bag(dir)?;
+    let mut seen = BTreeSet::new();
+    let mut out = Resume {
+        queries: Vec::new(),
+        files: Vec::new(),
+        last_episode: None,
+        report: Vec::new(),
+    };
+    let bump = |last: &mut Option<u32>, e: u32| *last = Some(last.map_or(e, |l| l.max(e)));
+    for (i, info) in bag.files.iter().enumerate() {
+        let end = bag.file_starts.get(i + 1).copied().unwrap_or(bag.messages.len());
+        let mut kept = 0usize;
+        for m in &bag.messages[bag.file_starts[i]..end] {
+            if m.is::<QueriedSample>(QUERIES_TOPIC) {
+                match m.decode::<QueriedSample>() {
+                    Ok(q) => {
+                        bump(&mut out.last_episode, q.episode);
+                        if seen.insert((q.episode, q.step)) {
+                            kept += 1;
+                            out.queries.push(q);
+                        }
+                    }
+                    Err(e) => log::warn!("skipping an undecodable query on {}: {e}", m.topic),
+                }
+            } else if m.is::<EpisodeEvent>(EPISODE_TOPIC) {
+                match m.decode::<EpisodeEvent>() {
+                    Ok(ev) if ev.kind == EpisodeEvent::END => bump(&mut out.last_episode, ev.episode),
+                    Ok(_) => {}
+                    Err(e) => log::warn!("skipping an undecodable episode event: {e}"),
+                }
+            }
+        }
+        out.report.push(FileReport {
+            name: info.path.clone(),
+            state: info.state,
+            queries_kept: kept,
+        });
+    }
+    out.files = bag.files;
+    Ok(out)
+}
+
+impl fmt::Display for Resume {
+    /// `5 files (5 cut off, 1 with a bad chunk at byte 1234 of x_3.mcap): 403 queries kept`
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let n = self.report.len();
+        write!(f, "{n} file{}", if n == 1 { "" } else { "s" })?;
+        let not_ended = self
+            .report
+            .iter()
+            .filter(|r| r.state != FileState::Complete)
+            .count();
+        let bad: Vec<(u64, &str)> = self
+            .report
+            .iter()
+            .filter_map(|r| match r.state {
+                FileState::BadChunk { offset } => Some((offset, r.name.as_str())),
+                _ => None,
+            })
+            .collect();
+        if not_ended == 0 {
+            if n > 0 {
+                write!(f, ", all complete")?;
+            }
+        } else {
+            write!(f, " ({not_ended} cut off")?;
+            match bad.as_slice() {
+                [] => {}
+                [(offset, name)] => write!(f, ", 1 with a bad chunk at byte {offset} of {name}")?,
+                [(offset, name), ..] => write!(
+                    f,
+                    ", {} with a bad chunk, the first at byte {offset} of {name}",
+                    bad.len()
+                )?,
+            }
+            write!(f, ")")?;
+        }
+        write!(f, ": {} queries kept", self.queries.len())
+    }
 }
 
 #[cfg(test)]

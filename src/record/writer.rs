@@ -2,14 +2,16 @@
 
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
-use std::io::{BufWriter, Write};
+use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{WriteOptions, Writer};
 use serde::Serialize;
 
-use super::reader::FileInfo;
+use super::reader::{FileInfo, FileState};
 use super::{encode, RecordError};
 use crate::msgs::{dependency_definition, RosMessage};
 
@@ -59,6 +61,40 @@ pub fn schema_text<M: RosMessage>() -> String {
     s
 }
 
+/// The file under the MCAP writer; once the writer is abandoned every call fails, so that
+/// nothing (not the mcap writer's drop, not the buffer's) writes to the file again.
+struct Guarded {
+    file: File,
+    dead: Arc<AtomicBool>,
+}
+
+impl Guarded {
+    fn check(&self) -> std::io::Result<()> {
+        if self.dead.load(Ordering::Relaxed) {
+            return Err(std::io::Error::other("the recording file was abandoned"));
+        }
+        Ok(())
+    }
+}
+
+impl Write for Guarded {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.check()?;
+        self.file.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.check()?;
+        self.file.flush()
+    }
+}
+
+impl Seek for Guarded {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        self.check()?;
+        self.file.seek(pos)
+    }
+}
+
 struct ChannelInfo {
     id: u16,
     type_name: String,
@@ -71,8 +107,12 @@ pub struct BagWriter {
     dir: PathBuf,
     file_name: String,
     path: PathBuf,
-    writer: Option<Writer<BufWriter<File>>>,
+    writer: Option<Writer<BufWriter<Guarded>>>,
     sync_handle: File,
+    dead: Arc<AtomicBool>,
+    /// The file's length at the last successful sync: everything before it is durable and ends
+    /// on a record boundary.
+    synced_len: u64,
     channels: BTreeMap<String, ChannelInfo>,
     schemas: BTreeMap<String, u16>,
     sequence: u32,
@@ -113,12 +153,37 @@ impl BagWriter {
             .create_new(true)
             .open(&path)
             .map_err(io)?;
+        match Self::start(dir, path.clone(), file, prior) {
+            Ok(w) => Ok(w),
+            Err(e) => {
+                // No half-written file per failed attempt (a full disk retried once a second).
+                let _ = std::fs::remove_file(&path);
+                Err(e)
+            }
+        }
+    }
+
+    fn start(
+        dir: &Path,
+        path: PathBuf,
+        file: File,
+        prior: Vec<FileInfo>,
+    ) -> Result<BagWriter, RecordError> {
+        let io = |source| RecordError::Io {
+            path: path.clone(),
+            source,
+        };
         let sync_handle = file.try_clone().map_err(io)?;
+        let dead = Arc::new(AtomicBool::new(false));
+        let guarded = Guarded {
+            file,
+            dead: dead.clone(),
+        };
         let writer = WriteOptions::new()
             .profile("ros2")
             .library(concat!("bagger ", env!("CARGO_PKG_VERSION")))
             .compression(None)
-            .create(BufWriter::new(file))?;
+            .create(BufWriter::new(guarded))?;
         let mut w = BagWriter {
             dir: dir.to_owned(),
             file_name: path
@@ -129,6 +194,8 @@ impl BagWriter {
             path,
             writer: Some(writer),
             sync_handle,
+            dead,
+            synced_len: 0,
             channels: BTreeMap::new(),
             schemas: BTreeMap::new(),
             sequence: 0,
@@ -138,7 +205,11 @@ impl BagWriter {
             unsynced: true,
         };
         // The header and magic on disk at once: a reader of a crashed bag sees a valid start.
-        w.sync()?;
+        if let Err(e) = w.sync() {
+            w.abandon();
+            return Err(e);
+        }
+        sync_dir(dir);
         Ok(w)
     }
 
@@ -222,14 +293,33 @@ impl BagWriter {
         }
         let w = self.writer.as_mut().ok_or(RecordError::Closed)?;
         w.flush()?;
-        self.sync_handle
-            .sync_data()
-            .map_err(|source| RecordError::Io {
-                path: self.path.clone(),
-                source,
-            })?;
+        let io = |source| RecordError::Io {
+            path: self.path.clone(),
+            source,
+        };
+        self.sync_handle.sync_data().map_err(io)?;
+        self.synced_len = self.sync_handle.metadata().map_err(io)?.len();
         self.unsynced = false;
         Ok(())
+    }
+
+    /// Gives the file up after a failed write or sync: nothing more is written to it, and it is
+    /// cut back (where the file system lets it) to its last sync, so that it ends on a complete
+    /// record and holds nothing that was not acknowledged. It stays a cut-off file; the reader
+    /// reads it, `bagger recover` completes it. Returns the file's name.
+    pub fn abandon(mut self) -> String {
+        self.dead.store(true, Ordering::Relaxed);
+        drop(self.writer.take()); // its finish() fails on the dead file: no write
+        if self.synced_len > 0 {
+            let cut = self
+                .sync_handle
+                .set_len(self.synced_len)
+                .and_then(|_| self.sync_handle.sync_data());
+            if let Err(e) = cut {
+                log::debug!("cutting {} back to its last sync: {e}", self.path.display());
+            }
+        }
+        self.file_name.clone()
     }
 
     fn this_file_info(&self) -> FileInfo {
@@ -248,6 +338,7 @@ impl BagWriter {
                 })
                 .collect(),
             truncated: false,
+            state: FileState::Complete,
         }
     }
 
@@ -255,18 +346,7 @@ impl BagWriter {
     pub fn write_metadata_yaml(&self) -> Result<(), RecordError> {
         let mut files = self.prior.clone();
         files.push(self.this_file_info());
-        let yaml = bag_metadata_yaml(&files);
-        let tmp = self.dir.join(".metadata.yaml.tmp");
-        let fin = self.dir.join("metadata.yaml");
-        let io = |source| RecordError::Io {
-            path: fin.clone(),
-            source,
-        };
-        let mut f = File::create(&tmp).map_err(io)?;
-        f.write_all(yaml.as_bytes()).map_err(io)?;
-        f.sync_data().map_err(io)?;
-        std::fs::rename(&tmp, &fin).map_err(io)?;
-        Ok(())
+        write_bag_metadata(&self.dir, &files).map(|_| ())
     }
 
     /// Ends the file: the `rosbag2` metadata record, the summary (with Statistics), the footer;
@@ -358,8 +438,37 @@ struct MetadataFile {
     rosbag2_bagfile_information: BagInfo,
 }
 
+/// Writes `metadata.yaml` (rosbag2, version 9) for `files`, atomically (a temporary file,
+/// fsynced, renamed), unless it already says exactly that. Returns whether it was written.
+pub fn write_bag_metadata(dir: &Path, files: &[FileInfo]) -> Result<bool, RecordError> {
+    let yaml = bag_metadata_yaml(files);
+    let fin = dir.join("metadata.yaml");
+    if std::fs::read_to_string(&fin).is_ok_and(|old| old == yaml) {
+        return Ok(false);
+    }
+    let tmp = dir.join(".metadata.yaml.tmp");
+    let io = |source| RecordError::Io {
+        path: fin.clone(),
+        source,
+    };
+    let mut f = File::create(&tmp).map_err(io)?;
+    f.write_all(yaml.as_bytes()).map_err(io)?;
+    f.sync_data().map_err(io)?;
+    std::fs::rename(&tmp, &fin).map_err(io)?;
+    sync_dir(dir);
+    Ok(true)
+}
+
+/// fsyncs a directory so that a rename in it is durable (best effort: not every file system
+/// lets a directory be opened for that).
+pub(crate) fn sync_dir(dir: &Path) {
+    if let Ok(d) = File::open(dir) {
+        let _ = d.sync_all();
+    }
+}
+
 /// rosbag2's `metadata.yaml` (version 9) for the given files.
-fn bag_metadata_yaml(files: &[FileInfo]) -> String {
+pub(crate) fn bag_metadata_yaml(files: &[FileInfo]) -> String {
     let mut topics: BTreeMap<String, (String, String, u64)> = BTreeMap::new();
     for f in files {
         for (t, (ty, qos, n)) in &f.topics {
