@@ -25,6 +25,8 @@ enum Command {
     Replay(cli::replay::Args),
     /// Trains a model file from the queries in recordings.
     Train(cli::train::Args),
+    /// Rewrites the cut-off or damaged files of a bag as complete MCAP files.
+    Recover(cli::recover::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -34,5 +36,6 @@ fn main() -> anyhow::Result<()> {
         Command::Novice(a) => cli::novice::run(a),
         Command::Replay(a) => cli::replay::run(a),
         Command::Train(a) => cli::train::run(a),
+        Command::Recover(a) => cli::recover::run(a),
     }
 }

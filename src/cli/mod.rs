@@ -1,6 +1,7 @@
 //! The subcommands of the `bagger` binary, one module each.
 pub mod arbiter;
 pub mod novice;
+pub mod recover;
 pub mod replay;
 pub mod train;
 

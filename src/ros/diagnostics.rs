@@ -10,18 +10,23 @@ use std::time::Duration;
 use crate::arbiter::Counters;
 use crate::msgs::{DiagnosticArray, DiagnosticStatus, Header, KeyValue, Source};
 
-/// The recorder's state.
+/// The recorder's state. `lost` counts the labels (queries) it could not record, over its
+/// life; they were neither acknowledged nor added to D.
 #[derive(Debug, Clone, PartialEq)]
 pub enum RecordingState {
     /// No recording directory configured.
     Off,
+    /// Recording to `path` (the file being written); `queries` recorded and fsynced so far.
     Ok {
         path: String,
         queries: u64,
+        lost: u64,
     },
+    /// Not recording since `error` (the latest attempt's); retrying once a second.
     Failed {
         path: String,
         error: String,
+        lost: u64,
     },
 }
 
@@ -146,23 +151,42 @@ pub fn build(s: &Snapshot<'_>) -> DiagnosticArray {
             hardware_id: s.node_fqn.to_owned(),
             values: vec![kv("state", "off")],
         },
-        RecordingState::Ok { path, queries } => DiagnosticStatus {
-            level: DiagnosticStatus::OK,
+        RecordingState::Ok {
+            path,
+            queries,
+            lost,
+        } => DiagnosticStatus {
+            // Recording, but labels were lost earlier: a WARN until the node restarts.
+            level: if *lost > 0 {
+                DiagnosticStatus::WARN
+            } else {
+                DiagnosticStatus::OK
+            },
             name: format!("{}: recording", s.node_fqn),
-            message: format!("recording to {path}"),
+            message: if *lost > 0 {
+                format!("recording to {path} ({lost} labels lost earlier)")
+            } else {
+                format!("recording to {path}")
+            },
             hardware_id: s.node_fqn.to_owned(),
             values: vec![
                 kv("state", "ok"),
                 kv("path", path),
                 kv("queries_recorded", queries),
+                kv("labels_lost", lost),
             ],
         },
-        RecordingState::Failed { path, error } => DiagnosticStatus {
+        RecordingState::Failed { path, error, lost } => DiagnosticStatus {
             level: DiagnosticStatus::ERROR,
             name: format!("{}: recording", s.node_fqn),
-            message: format!("NOT recording: {error}"),
+            message: format!("NOT recording ({lost} labels lost, retrying): {error}"),
             hardware_id: s.node_fqn.to_owned(),
-            values: vec![kv("state", "error"), kv("path", path), kv("error", error)],
+            values: vec![
+                kv("state", "error"),
+                kv("path", path),
+                kv("error", error),
+                kv("labels_lost", lost),
+            ],
         },
     };
     DiagnosticArray {
@@ -214,10 +238,24 @@ mod tests {
         let failed = RecordingState::Failed {
             path: "/x".into(),
             error: "denied".into(),
+            lost: 3,
         };
         let a = build(&snap(&c, &prev, &failed));
         assert_eq!(a.status[0].level, DiagnosticStatus::WARN);
         assert_eq!(a.status[1].level, DiagnosticStatus::ERROR);
+        assert!(a.status[1]
+            .values
+            .iter()
+            .any(|kv| kv.key == "labels_lost" && kv.value == "3"));
+        let back = RecordingState::Ok {
+            path: "/x/b_1.mcap".into(),
+            queries: 9,
+            lost: 3,
+        };
+        assert_eq!(
+            build(&snap(&c, &prev, &back)).status[1].level,
+            DiagnosticStatus::WARN
+        );
         assert!(a.status[0]
             .values
             .iter()

@@ -11,15 +11,25 @@
 //!   are on the control path); they are synced with the next query and at each episode end.
 //!   With them `bagger replay` rebuilds every step, not only the queried ones.
 //!
-//! A recording error never stops arbitration: the recorder turns itself off, says why in the
-//! diagnostics ([`RecordingState::Failed`]) and the node carries on.
+//! - Every episode START and END (`episode`, EpisodeEvent), whenever recording; an END is
+//!   fsynced before [`Recorder::episode`] returns.
+//!
+//! Acknowledged means durable: [`Recorder::query`] returns `true` only when the query is written
+//! and fsynced; the node acknowledges (and adds to D) only those. A recording error never stops
+//! arbitration: the recorder gives the file up (cut back to its last sync, so it ends on a
+//! complete record), counts every label it could not record ([`Recorder::lost`]), reports
+//! [`RecordingState::Failed`] in the diagnostics, and retries, at most once a second (at the next
+//! query, episode event or [`Recorder::retry`] from the node's 1 Hz tick), with a NEW file in the
+//! same directory; `metadata.yaml` then lists every file. One ERROR per outage, one INFO when
+//! recording is back (with the number of labels lost).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use super::diagnostics::RecordingState;
 use super::qos;
-use crate::msgs::{Command, Decision, Observation, QueriedSample, RosMessage};
-use crate::record::{BagWriter, FileInfo, TopicQos};
+use crate::msgs::{Command, Decision, EpisodeEvent, Observation, QueriedSample, RosMessage};
+use crate::record::{read_bag, BagWriter, FileInfo, RecordError, TopicQos, EPISODE_TOPIC};
 
 /// The resolved topic names the recorder writes to.
 #[derive(Debug, Clone)]
@@ -36,10 +46,20 @@ pub struct Recorder {
     pub state: RecordingState,
     writer: Option<BagWriter>,
     topics: RecorderTopics,
+    /// The resolved `episode` topic ([`Recorder::with_episode_topic`]).
+    episode_topic: String,
     record_decisions: bool,
     record_inputs: bool,
     recorded: u64,
+    dir: Option<PathBuf>,
+    lost: u64,
+    /// `lost` when the current outage began.
+    lost_before_outage: u64,
+    last_attempt: Option<Instant>,
 }
+
+/// The least time between two attempts to reopen a failed recording.
+pub const RETRY_INTERVAL: Duration = Duration::from_secs(1);
 
 impl Recorder {
     const QUERY_QOS: TopicQos = TopicQos {
@@ -48,25 +68,62 @@ impl Recorder {
         depth: qos::DECISION_DEPTH as u32,
     };
 
-    /// A recorder that records nothing until [`Recorder::open`].
+    /// A recorder that records nothing until [`Recorder::open`]. Episode events go to the
+    /// `episode` topic beside the queries topic (`/ns/queries` -> `/ns/episode`) unless
+    /// [`Recorder::with_episode_topic`] names the resolved one.
     pub fn new(topics: RecorderTopics, record_decisions: bool, record_inputs: bool) -> Recorder {
+        let episode_topic = match topics.queries.rsplit_once('/') {
+            Some((ns, _)) => format!("{ns}/{EPISODE_TOPIC}"),
+            None => EPISODE_TOPIC.to_owned(),
+        };
         Recorder {
             state: RecordingState::Off,
             writer: None,
             topics,
+            episode_topic,
             record_decisions,
             record_inputs,
             recorded: 0,
+            dir: None,
+            lost: 0,
+            lost_before_outage: 0,
+            last_attempt: None,
         }
     }
 
+    /// The resolved name of the `episode` topic (after `__ns` and remapping).
+    pub fn with_episode_topic(mut self, topic: impl Into<String>) -> Recorder {
+        self.episode_topic = topic.into();
+        self
+    }
+
+    /// Labels (queries) that could not be recorded, over the recorder's life.
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+
+    /// Queries recorded and fsynced, over the recorder's life.
+    pub fn recorded(&self) -> u64 {
+        self.recorded
+    }
+
+    /// The file being written, when recording.
+    pub fn path(&self) -> Option<&Path> {
+        self.writer.as_ref().map(|w| w.path())
+    }
+
     /// Starts recording into `dir` (a new file after `prior_files`, when resuming). A failure
-    /// is logged and reported in the state; arbitration goes on.
+    /// is logged and reported in the state; arbitration goes on, and the recorder retries.
     pub fn open(&mut self, dir: &Path, prior_files: Vec<FileInfo>) {
-        match BagWriter::create(dir, prior_files) {
+        self.dir = Some(dir.to_owned());
+        self.last_attempt = Some(Instant::now());
+        match BagWriter::create(dir, prior_files).and_then(|w| {
+            w.write_metadata_yaml()?;
+            Ok(w)
+        }) {
             Ok(w) => {
                 log::info!(
-                    "recording queries{}{} to {}",
+                    "recording queries, episode events{}{} to {}",
                     if self.record_decisions {
                         ", decisions"
                     } else {
@@ -75,38 +132,124 @@ impl Recorder {
                     if self.record_inputs { ", inputs" } else { "" },
                     w.path().display()
                 );
-                self.state = RecordingState::Ok {
-                    path: w.path().display().to_string(),
-                    queries: 0,
-                };
+                self.set_ok(&w);
                 self.writer = Some(w);
             }
             Err(e) => {
                 self.state = RecordingState::Ok {
                     path: dir.display().to_string(),
                     queries: 0,
+                    lost: self.lost,
                 };
                 self.fail(e);
             }
         }
     }
 
-    fn fail(&mut self, e: impl std::fmt::Display) {
-        let path = match &self.state {
-            RecordingState::Ok { path, .. } | RecordingState::Failed { path, .. } => path.clone(),
-            RecordingState::Off => String::new(),
+    fn set_ok(&mut self, w: &BagWriter) {
+        self.state = RecordingState::Ok {
+            path: w.path().display().to_string(),
+            queries: self.recorded,
+            lost: self.lost,
         };
-        log::error!("recording to {path} failed: {e}; arbitration goes on without it");
-        self.state = RecordingState::Failed {
-            path,
-            error: e.to_string(),
-        };
-        self.writer = None;
     }
 
-    /// Records and syncs a query. `true` when it is on disk.
+    fn fail(&mut self, e: RecordError) {
+        let file = self.writer.take().map(BagWriter::abandon);
+        let error = e.to_string();
+        match &mut self.state {
+            RecordingState::Failed {
+                error: last, lost, ..
+            } => {
+                // The same outage: no new ERROR.
+                log::debug!("recording still failing: {error}");
+                *last = error;
+                *lost = self.lost;
+            }
+            other => {
+                let path = match other {
+                    RecordingState::Ok { path, .. } => path.clone(),
+                    _ => String::new(),
+                };
+                log::error!(
+                    "recording to {path} failed: {error}; labels are not acknowledged until it \
+                     is back (retrying every {}s{})",
+                    RETRY_INTERVAL.as_secs(),
+                    file.map(|f| format!(", {f} is kept up to its last sync"))
+                        .unwrap_or_default()
+                );
+                self.lost_before_outage = self.lost;
+                self.state = RecordingState::Failed {
+                    path,
+                    error,
+                    lost: self.lost,
+                };
+            }
+        }
+        self.last_attempt = Some(Instant::now());
+    }
+
+    fn count_lost(&mut self) {
+        self.lost += 1;
+        if let RecordingState::Failed { lost, .. } | RecordingState::Ok { lost, .. } =
+            &mut self.state
+        {
+            *lost = self.lost;
+        }
+    }
+
+    /// Reopens a failed recording in a new file of the same directory, at most once per
+    /// [`RETRY_INTERVAL`]. Does nothing while recording or when recording is off. The node
+    /// calls it from its 1 Hz tick; `query` and `episode` call it too.
+    pub fn retry(&mut self, now: Instant) {
+        let Some(dir) = self.dir.clone() else {
+            return;
+        };
+        if self.writer.is_some() {
+            return;
+        }
+        if self
+            .last_attempt
+            .is_some_and(|t| now.saturating_duration_since(t) < RETRY_INTERVAL)
+        {
+            return;
+        }
+        self.last_attempt = Some(now);
+        let reopened = read_bag(&dir).and_then(|bag| {
+            let w = BagWriter::create(&dir, bag.files)?;
+            if let Err(e) = w.write_metadata_yaml() {
+                w.abandon();
+                let _ = std::fs::remove_file(dir.join(".metadata.yaml.tmp"));
+                return Err(e);
+            }
+            Ok(w)
+        });
+        match reopened {
+            Ok(w) => {
+                log::info!(
+                    "recording again, to {} ({} labels lost while it failed)",
+                    w.path().display(),
+                    self.lost - self.lost_before_outage
+                );
+                self.set_ok(&w);
+                self.writer = Some(w);
+            }
+            Err(e) => {
+                self.fail(e);
+                self.last_attempt = Some(now);
+            }
+        }
+    }
+
+    /// Records and fsyncs a query. `true` only when it is on disk; `false` counts a lost label
+    /// (the node then neither acknowledges it nor adds it to D).
     pub fn query(&mut self, q: &QueriedSample) -> bool {
+        if self.dir.is_none() {
+            return false;
+        }
+        self.retry(Instant::now());
         let Some(w) = self.writer.as_mut() else {
+            self.count_lost();
             return false;
         };
         let t = q.header.stamp.as_nanos();
@@ -121,6 +264,38 @@ impl Recorder {
                 }
                 true
             }
+            Err(e) => {
+                self.fail(e);
+                self.count_lost();
+                false
+            }
+        }
+    }
+
+    /// Records an episode START or END (always, when recording). An END is fsynced, with all
+    /// before it, and `metadata.yaml` rewritten, before this returns. `true` when it is written
+    /// (and, for an END, on disk).
+    pub fn episode(&mut self, ev: &EpisodeEvent) -> bool {
+        if self.dir.is_none() {
+            return false;
+        }
+        self.retry(Instant::now());
+        let Some(w) = self.writer.as_mut() else {
+            return false;
+        };
+        let q = qos::as_recorded(&qos::reliable(qos::EPISODE_DEPTH));
+        let mut r = w.write(
+            &self.episode_topic,
+            &q,
+            ev,
+            now_ns(),
+            ev.header.stamp.as_nanos(),
+        );
+        if r.is_ok() && ev.kind == EpisodeEvent::END {
+            r = w.sync().and_then(|_| w.write_metadata_yaml());
+        }
+        match r {
+            Ok(()) => true,
             Err(e) => {
                 self.fail(e);
                 false
@@ -179,6 +354,7 @@ impl Recorder {
 
     /// Syncs what was written and rewrites metadata.yaml (at each episode end).
     pub fn checkpoint(&mut self) {
+        self.retry(Instant::now());
         let Some(w) = self.writer.as_mut() else {
             return;
         };
