@@ -10,9 +10,7 @@ use std::process::{Command as Process, Stdio};
 use std::time::{Duration, Instant};
 
 use bagger::msgs::{EpisodeEvent, Header, Observation, QueriedSample, Time};
-use bagger::record::{
-    bag_files, recover_bag, resume, scan_bytes, BagWriter, FileState, TopicQos,
-};
+use bagger::record::{bag_files, recover_bag, resume, scan_bytes, BagWriter, FileState, TopicQos};
 use bagger::ros::recorder::{Recorder, RecorderTopics};
 
 const QOS: TopicQos = TopicQos {
@@ -113,11 +111,7 @@ fn a_bag_cut_at_every_byte_keeps_exactly_its_complete_records_and_recovers() {
     let full_path = write_bag(&tmp.path().join("full"), 12);
     let full = std::fs::read(&full_path).unwrap();
     let recs = records(&full);
-    let chunk_ends: Vec<usize> = recs
-        .iter()
-        .filter(|r| r.1 == 0x06)
-        .map(|r| r.2)
-        .collect();
+    let chunk_ends: Vec<usize> = recs.iter().filter(|r| r.1 == 0x06).map(|r| r.2).collect();
     assert_eq!(chunk_ends.len(), 12, "one chunk per synced query");
     let originals = seek_read(&full_path);
     for cut in 0..full.len() {
@@ -126,10 +120,7 @@ fn a_bag_cut_at_every_byte_keeps_exactly_its_complete_records_and_recovers() {
         assert_eq!(scan.messages.len(), expect, "cut at {cut}");
         assert_eq!(scan.state, FileState::CutOff, "cut at {cut}");
     }
-    assert_eq!(
-        scan_bytes(&full, false).unwrap().state,
-        FileState::Complete
-    );
+    assert_eq!(scan_bytes(&full, false).unwrap().state, FileState::Complete);
     // Recovery at record boundaries and inside records: the seeking reader opens the result
     // and finds the same messages as the original's first ones.
     let mut cuts: Vec<usize> = recs.iter().map(|r| r.0).collect();
@@ -157,7 +148,10 @@ fn a_bag_cut_at_every_byte_keeps_exactly_its_complete_records_and_recovers() {
         let meta = std::fs::read(dir.join("metadata.yaml")).unwrap();
         let again = recover_bag(&dir, true).unwrap();
         assert!(!again.metadata_rewritten);
-        assert!(again.files.iter().all(|(_, f)| !f.as_ref().unwrap().rewritten));
+        assert!(again
+            .files
+            .iter()
+            .all(|(_, f)| !f.as_ref().unwrap().rewritten));
         assert_eq!(std::fs::read(&path).unwrap(), bytes);
         assert_eq!(std::fs::read(dir.join("metadata.yaml")).unwrap(), meta);
         assert!(!dir.join(format!("cut{i}_0.mcap.orig.1")).exists());
@@ -172,10 +166,8 @@ fn a_flipped_byte_in_a_chunk_is_found_by_resume_and_skipped_by_recover() {
     let second = BagWriter::create(&dir, resume(&dir).unwrap().files).unwrap();
     drop(second); // an empty, complete second file
     let mut buf = std::fs::read(&path).unwrap();
-    let chunks: Vec<(usize, u8, usize)> = records(&buf)
-        .into_iter()
-        .filter(|r| r.1 == 0x06)
-        .collect();
+    let chunks: Vec<(usize, u8, usize)> =
+        records(&buf).into_iter().filter(|r| r.1 == 0x06).collect();
     let (start, _, end) = chunks[4];
     buf[end - 20] ^= 0x10; // inside the message data of the 5th chunk
     std::fs::write(&path, &buf).unwrap();
@@ -208,7 +200,10 @@ fn a_flipped_byte_in_a_chunk_is_found_by_resume_and_skipped_by_recover() {
     assert_eq!(steps, vec![0, 1, 2, 3, 5, 6, 7, 8, 9]);
     assert_eq!(after.to_string(), "2 files, all complete: 9 queries kept");
     let meta = std::fs::read_to_string(dir.join("metadata.yaml")).unwrap();
-    assert!(meta.contains("flip_0.mcap") && meta.contains("flip_1.mcap"), "{meta}");
+    assert!(
+        meta.contains("flip_0.mcap") && meta.contains("flip_1.mcap"),
+        "{meta}"
+    );
     assert!(meta.contains("message_count: 9"), "{meta}");
 }
 
@@ -252,7 +247,12 @@ fn kill_9_while_recording() {
     let dir = tmp.path().join("killed");
     let exe = std::env::current_exe().unwrap();
     let mut child = Process::new(&exe)
-        .args(["--exact", "child_records_until_killed", "--ignored", "--nocapture"])
+        .args([
+            "--exact",
+            "child_records_until_killed",
+            "--ignored",
+            "--nocapture",
+        ])
         .env("BAGGER_FAULT_KILL_DIR", &dir)
         .stdout(Stdio::piped())
         .spawn()
@@ -282,7 +282,12 @@ fn kill_9_while_recording() {
     let missing: Vec<_> = acked.difference(&on_disk).collect();
     assert!(missing.is_empty(), "acknowledged, not on disk: {missing:?}");
     // At most the one query in flight when the kill came is on disk unacknowledged.
-    assert!(on_disk.len() <= acked.len() + 1, "{} vs {}", on_disk.len(), acked.len());
+    assert!(
+        on_disk.len() <= acked.len() + 1,
+        "{} vs {}",
+        on_disk.len(),
+        acked.len()
+    );
     assert_eq!(r.last_episode, on_disk.iter().map(|q| q.0).max());
     let rec = recover_bag(&dir, true).unwrap();
     assert!(rec.all_readable, "{rec:?}");
@@ -388,7 +393,10 @@ fn child_read_only_and_full_disk() {
 
     let r = resume(&dir).unwrap();
     let on_disk: BTreeSet<(u32, u32)> = r.queries.iter().map(|q| (q.episode, q.step)).collect();
-    assert_eq!(on_disk, t.acked, "the bag holds exactly the acknowledged queries");
+    assert_eq!(
+        on_disk, t.acked,
+        "the bag holds exactly the acknowledged queries"
+    );
     assert_eq!(r.queries.len(), t.acked.len());
     assert_eq!(r.last_episode, Some(3));
     let files = bag_files(&dir).unwrap();

@@ -440,7 +440,11 @@ pub fn resume(dir: &Path) -> Result<Resume, RecordError> {
     };
     let bump = |last: &mut Option<u32>, e: u32| *last = Some(last.map_or(e, |l| l.max(e)));
     for (i, info) in bag.files.iter().enumerate() {
-        let end = bag.file_starts.get(i + 1).copied().unwrap_or(bag.messages.len());
+        let end = bag
+            .file_starts
+            .get(i + 1)
+            .copied()
+            .unwrap_or(bag.messages.len());
         let mut kept = 0usize;
         for m in &bag.messages[bag.file_starts[i]..end] {
             if m.is::<QueriedSample>(QUERIES_TOPIC) {
@@ -456,7 +460,9 @@ pub fn resume(dir: &Path) -> Result<Resume, RecordError> {
                 }
             } else if m.is::<EpisodeEvent>(EPISODE_TOPIC) {
                 match m.decode::<EpisodeEvent>() {
-                    Ok(ev) if ev.kind == EpisodeEvent::END => bump(&mut out.last_episode, ev.episode),
+                    Ok(ev) if ev.kind == EpisodeEvent::END => {
+                        bump(&mut out.last_episode, ev.episode)
+                    }
                     Ok(_) => {}
                     Err(e) => log::warn!("skipping an undecodable episode event: {e}"),
                 }

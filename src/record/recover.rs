@@ -74,7 +74,13 @@ fn write_complete(out: &Path, name: &str, scan: &FileScan) -> Result<(), RecordE
         w.add_schema_with_id(s.id, &s.name, &s.encoding, &s.data)?;
     }
     for c in scan.channels.values() {
-        w.add_channel_with_id(c.id, c.schema_id, &c.topic, &c.message_encoding, &c.metadata)?;
+        w.add_channel_with_id(
+            c.id,
+            c.schema_id,
+            &c.topic,
+            &c.message_encoding,
+            &c.metadata,
+        )?;
     }
     for (h, data) in &scan.messages {
         w.write_to_known_channel(h, data)?;
@@ -169,7 +175,9 @@ pub fn recover_file(path: &Path, backup: bool) -> Result<FileRecovery, RecordErr
         let b = backup_path(path);
         if std::fs::hard_link(path, &b).is_err() {
             std::fs::copy(path, &b).map_err(io_err(&b))?;
-            File::open(&b).and_then(|f| f.sync_all()).map_err(io_err(&b))?;
+            File::open(&b)
+                .and_then(|f| f.sync_all())
+                .map_err(io_err(&b))?;
         }
         rec.backup = Some(b);
     }
