@@ -12,8 +12,8 @@ use bagger::msgs::{
     ArbiterStatus, Command, Decision, DiagnosticArray, DiagnosticStatus, EpisodeEvent, Header,
     Observation, PolicyUpdate, Source,
 };
-use bagger::record::read_queries;
-use bagger::ros::arbiter_node::{ArbiterNode, NodeInit, Outputs, ResumeState, TrainJob};
+use bagger::record::{read_queries, resume, Resume};
+use bagger::ros::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob};
 use bagger::ros::arbiter_params::{param_specs, Settings};
 use bagger::ros::args::ParamSource;
 use bagger::ros::diagnostics::RecordingState;
@@ -82,7 +82,7 @@ fn topics() -> RecorderTopics {
     }
 }
 
-fn node(s: Settings, record_dir: Option<&Path>, resume: Option<ResumeState>) -> ArbiterNode {
+fn node(s: Settings, record_dir: Option<&Path>, resume: Option<Resume>) -> ArbiterNode {
     ArbiterNode::new(NodeInit {
         settings: s,
         fqn: "/bagger_arbiter".into(),
@@ -310,16 +310,6 @@ fn every_acknowledged_query_is_in_the_bag_and_d() {
     check_one_command_before_each_decision(&out);
 }
 
-fn resume_state(dir: &Path) -> ResumeState {
-    let (queries, bag) = read_queries(dir).unwrap();
-    ResumeState {
-        last_episode: queries.iter().map(|q| q.episode).max(),
-        summary: String::new(),
-        files: bag.files,
-        queries,
-    }
-}
-
 #[test]
 fn a_resumed_node_continues_after_the_last_recorded_episode() {
     let dir = tmp();
@@ -341,7 +331,7 @@ fn a_resumed_node_continues_after_the_last_recorded_episode() {
     let mut n = node(
         settings(&[("gate", "dagger")]),
         Some(&bag),
-        Some(resume_state(&bag)),
+        Some(resume(&bag).unwrap()),
     );
     let mut out = Captured::default();
     n.start(&mut out);

@@ -11,7 +11,7 @@ use futures::StreamExt;
 use ros2_client::{NodeOptions, ParameterValue, Publisher};
 use tokio::sync::mpsc;
 
-use super::arbiter_node::{ArbiterNode, NodeInit, Outputs, ResumeState, TrainJob, TrainResult};
+use super::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob, TrainResult};
 use super::arbiter_params::{check_runtime, param_specs, Settings};
 use super::args::{NodeIdentity, RosArgs};
 use super::params::ParamSet;
@@ -21,7 +21,7 @@ use crate::core::model::Model;
 use crate::msgs::{
     ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, Observation, PolicyUpdate,
 };
-use crate::record::{read_queries, QUERIES_TOPIC};
+use crate::record::{resume, QUERIES_TOPIC};
 
 use super::arbiter_node::NODE_NAME;
 
@@ -82,23 +82,6 @@ impl Outputs for DdsOutputs {
     }
 }
 
-/// Reads the recording to resume from.
-fn load_resume(dir: &std::path::Path) -> Result<ResumeState, RosError> {
-    let (queries, bag) = read_queries(dir)?;
-    let cut = bag.files.iter().filter(|f| f.truncated).count();
-    let last_episode = queries.iter().map(|q| q.episode).max();
-    Ok(ResumeState {
-        summary: format!(
-            "{} ({} files, {cut} cut off)",
-            dir.display(),
-            bag.files.len()
-        ),
-        queries,
-        files: bag.files,
-        last_episode,
-    })
-}
-
 /// Runs the arbiter node until Ctrl-C or SIGTERM.
 pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     let (ros, _) = RosArgs::parse(&opts.argv)?;
@@ -112,7 +95,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     }
     let settings = Settings::from_params(&params)?;
     // Everything read from disk before DDS starts: a bad file costs no participant.
-    let resume = opts.resume.as_deref().map(load_resume).transpose()?;
+    let resume = opts.resume.as_deref().map(resume).transpose()?;
     let model = match &opts.model {
         Some(path) => {
             let m = Model::load(path)

@@ -46,9 +46,9 @@ use crate::core::learner::Learner;
 use crate::core::model::Model;
 use crate::msgs::{
     ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, Header, Observation,
-    PolicyUpdate, QueriedSample, Source,
+    PolicyUpdate, Source,
 };
-use crate::record::FileInfo;
+use crate::record::Resume;
 
 pub use super::arbiter_dds::{run_arbiter, ArbiterOptions};
 
@@ -113,19 +113,6 @@ pub struct TrainResult {
     data_len: usize,
 }
 
-/// What a resumed recording holds.
-#[derive(Debug, Clone, Default)]
-pub struct ResumeState {
-    /// The recorded queries, each `(episode, step)` once.
-    pub queries: Vec<QueriedSample>,
-    /// The bag's files, for its metadata.yaml.
-    pub files: Vec<FileInfo>,
-    /// The last episode the recording has (an END event or a query of it).
-    pub last_episode: Option<u32>,
-    /// One line for the log: files, cut off, bad chunks, queries kept.
-    pub summary: String,
-}
-
 /// What the node starts from, besides its settings.
 pub struct NodeInit {
     pub settings: Settings,
@@ -135,7 +122,8 @@ pub struct NodeInit {
     pub topics: RecorderTopics,
     /// Where to record (none: nothing is recorded, nothing is durable).
     pub record_dir: Option<PathBuf>,
-    pub resume: Option<ResumeState>,
+    /// The recording to carry on (D and the episode count come from it).
+    pub resume: Option<Resume>,
     /// A model to gate with from the start.
     pub model: Option<Model>,
 }
@@ -210,10 +198,9 @@ impl ArbiterNode {
                 last_episode_processed = i64::from(e);
             }
             log::info!(
-                "resumed {} queries, last episode {}: {}{}",
+                "resumed {} queries, last episode {}: {r}{}",
                 data.len(),
                 last_episode_processed,
-                r.summary,
                 if skipped > 0 {
                     format!("; {skipped} of the wrong size skipped")
                 } else {
