@@ -13,6 +13,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+import yaml
 from bagger_msgs.msg import Decision
 
 from loop_harness import BAGGER, Listener, arbiter_available, kill9, logs, run_sim, start_loop, stop
@@ -21,6 +22,15 @@ from sim_bridge.bags import mcap_files, read_queries
 from sim_bridge.metrics import read_metrics
 
 NS = "/faults"
+
+
+def any_reader_count(bag: Path) -> int:
+    """Messages in a bag directory as rosbags' AnyReader (the ROS tools' reader) sees them."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        return sum(1 for _ in r.messages())
 IN_TMPFS = ROOT / "tests" / "python" / "in_tmpfs.sh"
 GLITCH_STEP = 4294967295
 
@@ -142,6 +152,17 @@ def test_kill_9_then_resume_continues_with_the_next_episode(loop, tmp_path: Path
     assert first, "queries recorded before the crash"
     for p in procs[1:]:
         stop(p)
+    # The file left by kill -9 has no summary: the ROS tools' readers refuse it until
+    # `bagger recover` rewrites it (and metadata.yaml).
+    with pytest.raises(Exception):
+        any_reader_count(record)
+    out = subprocess.run([str(BAGGER), "recover", str(record)], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr
+    n = any_reader_count(record)
+    assert n >= len(first) + 3, (n, len(first))  # the queries and the episode events
+    meta = yaml.safe_load((record / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["message_count"] == n
     procs2, listener2 = loop("--resume", record)
     # No --first-episode: the sim continues after the arbiter's last_episode_processed.
     rc, csv2 = run_sim(tmp_path, NS, 2, name="sim2")
@@ -185,3 +206,24 @@ def test_bad_parameters_exit_with_one_line(isolated_dds) -> None:
         assert out.returncode not in (0, 101), (name, out.returncode, out.stderr)
         lines = [line for line in out.stderr.splitlines() if line.strip()]
         assert len(lines) == 1 and name in lines[0], (name, out.stderr)
+
+
+def test_in_real_time_the_fallback_is_on_time(loop, tmp_path: Path) -> None:
+    """Real time at Reacher's 50 Hz with the expert killed after episode 0: the fallback goes
+    out at the step deadline (step_deadline_ms, 15 ms of the 20 ms period), so the sim applies it
+    at its tick; before, each fallback waited expert_timeout_ms (500 ms) and all were late."""
+    procs, listener = loop("--record-dir", tmp_path / "record", params=("mode:=realtime",))
+    rc, _ = run_sim(tmp_path, NS, 1, "--first-episode", "0", "--mode", "realtime", name="sim1")
+    assert rc == 0, logs(tmp_path)
+    kill9(procs[2])
+    rc, csv = run_sim(tmp_path, NS, 1, "--first-episode", "1", "--mode", "realtime",
+                      "--wait-topics", "novice/command", "--subscribers", "2", name="sim2")
+    assert rc == 0, logs(tmp_path)
+    row = read_metrics(csv)[0]
+    fallback = [d for d in listener.decisions if d.episode == 1 and d.source == Decision.SOURCE_FALLBACK]
+    print(f"real time, expert dead: {len(fallback)} fallback steps, {int(row['late_commands'])} late "
+          f"commands, {int(row['missing_commands'])} missing of {int(row['length'])}")
+    assert fallback, "no fallback without an expert"
+    for d in fallback:
+        assert listener.command_data[(d.episode, d.step)] == [0.0, 0.0]
+    assert int(row["late_commands"]) == 0, row
