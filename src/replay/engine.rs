@@ -298,7 +298,8 @@ pub fn summarize(
         for (i, st) in steps.iter().enumerate() {
             by_key.entry((st.episode, st.step)).or_insert(i);
         }
-        for d in recorded {
+        // A REFUSED Decision answers an observation the arbiter refused, not a step.
+        for d in recorded.iter().filter(|d| d.source != Source::Refused.code()) {
             let Some(&i) = by_key.get(&(d.episode, d.step)) else {
                 continue;
             };

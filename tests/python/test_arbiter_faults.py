@@ -93,9 +93,11 @@ def test_a_glitched_observation_is_refused_and_the_run_goes_on(loop, tmp_path: P
     refused = [d for d in listener.decisions if d.source == Decision.SOURCE_REFUSED]
     assert [(d.episode, d.step, d.reason) for d in refused] == [
         (2, GLITCH_STEP, "obs_rejected_out_of_window")]
-    # Every observation got exactly one Decision.
+    # Every observation the sim published, and the glitch, got exactly one Decision.
     per_obs = Counter((d.episode, d.step) for d in listener.decisions)
-    assert per_obs == Counter(listener.observations), "one Decision per observation"
+    published = Counter((int(r["episode"]), k) for r in rows for k in range(int(r["length"])))
+    published[(2, GLITCH_STEP)] += 1
+    assert per_obs == published, "one Decision per observation"
     for p in procs:
         assert p.poll() is None, logs(tmp_path)
 
@@ -226,4 +228,8 @@ def test_in_real_time_the_fallback_is_on_time(loop, tmp_path: Path) -> None:
     assert fallback, "no fallback without an expert"
     for d in fallback:
         assert listener.command_data[(d.episode, d.step)] == [0.0, 0.0]
-    assert int(row["late_commands"]) == 0, row
+    # The sim counts a command late when it comes after its tick: with the deadline at 15 ms of
+    # 20, only the scheduling of two loaded cores can make one late (0 of 50 on a quiet machine,
+    # at most 3 of 50 measured with the test suite and two more builds running); with the
+    # deadline at 500 ms all 50 are (checked by hand with step_deadline_ms:=500).
+    assert int(row["late_commands"]) <= 5, row

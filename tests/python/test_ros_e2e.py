@@ -80,6 +80,17 @@ def set_param(sim: ScriptedSim, name: str, value: float) -> None:
     fut = client.set_parameters([Parameter("obs_dim", Parameter.Type.INTEGER, 3)])
     assert sim.spin_until(fut.done, 10.0)
     assert not fut.result().results[0].successful
+    # Values out of range are refused with the reason, and change nothing (the user's report:
+    # tau=-1 and k=1e308 were accepted at run time).
+    for bad_name, bad in (("tau", -1.0), ("tau", 0.0), ("k", 1e308), ("tau", math.nan)):
+        fut = client.set_parameters([Parameter(bad_name, Parameter.Type.DOUBLE, bad)])
+        assert sim.spin_until(fut.done, 10.0)
+        r = fut.result().results[0]
+        assert not r.successful, (bad_name, bad)
+        assert bad_name in r.reason, r.reason
+    fut = client.get_parameters([name])
+    assert sim.spin_until(fut.done, 10.0)
+    assert fut.result().values[0].double_value == value
 
 
 def read_mcap_queries(bag: Path):
