@@ -72,14 +72,7 @@ fn settings(overrides: &[(&str, &str)]) -> Settings {
 }
 
 fn topics() -> RecorderTopics {
-    RecorderTopics {
-        queries: "/queries".into(),
-        decisions: "/decision".into(),
-        observation: "/observation".into(),
-        novice: "/novice/command".into(),
-        expert: "/expert/command".into(),
-        episode: "/episode".into(),
-    }
+    RecorderTopics::in_namespace("/")
 }
 
 fn node(s: Settings, record_dir: Option<&Path>, resume: Option<Resume>) -> ArbiterNode {
@@ -158,6 +151,13 @@ fn finish_training(n: &mut ArbiterNode, out: &mut Captured) {
     }
 }
 
+/// The level of the arbitration status in a fresh diagnostics report.
+fn arbitration_level(n: &mut ArbiterNode, out: &mut Captured, now: Instant) -> u8 {
+    n.on_tick(now, out);
+    let d = out.diagnostics.last().expect("a report");
+    d.status[0].level
+}
+
 fn tmp() -> tempfile::TempDir {
     tempfile::tempdir().unwrap()
 }
@@ -224,14 +224,11 @@ fn a_glitched_observation_is_refused_and_the_episode_goes_on() {
     assert_eq!(refused[0].reason, "obs_rejected_out_of_window");
     check_one_command_before_each_decision(&out);
     // The diagnostics say so.
-    n.on_tick(t0, &mut out);
-    let d = out.diagnostics.last().unwrap();
     assert_eq!(
-        d.status[0].level,
-        DiagnosticStatus::WARN,
-        "{:?}",
-        d.status[0]
+        arbitration_level(&mut n, &mut out, t0),
+        DiagnosticStatus::WARN
     );
+    let d = out.diagnostics.last().unwrap();
     assert!(d.status[0]
         .values
         .iter()
@@ -266,14 +263,11 @@ fn queries_are_acknowledged_only_when_on_disk() {
     assert_eq!(s.labels_unrecorded, 15);
     assert!(!s.recording_ok);
     assert_eq!(s.last_episode_processed, 0);
-    n.on_tick(t0, &mut out);
-    let d = out.diagnostics.last().unwrap();
     assert_eq!(
-        d.status[0].level,
-        DiagnosticStatus::ERROR,
-        "{:?}",
-        d.status[0]
+        arbitration_level(&mut n, &mut out, t0),
+        DiagnosticStatus::ERROR
     );
+    let d = out.diagnostics.last().unwrap();
     assert_eq!(
         d.status[1].level,
         DiagnosticStatus::ERROR,

@@ -40,14 +40,7 @@ fn sample(episode: u32, step: u32) -> QueriedSample {
 }
 
 fn topics() -> RecorderTopics {
-    RecorderTopics {
-        queries: "/queries".into(),
-        decisions: "/decision".into(),
-        observation: "/observation".into(),
-        novice: "/novice/command".into(),
-        expert: "/expert/command".into(),
-        episode: "/episode".into(),
-    }
+    RecorderTopics::in_namespace("/")
 }
 
 /// Top-level records of an MCAP file: (offset, opcode, end).

@@ -330,18 +330,7 @@ fn node_recorder_with_record_inputs_reproduces_every_decision() {
     };
     let mut arb = Arbiter::new(cfg, gate);
     arb.set_model(Some(Arc::new(model.clone())));
-    let mut rec = Recorder::new(
-        RecorderTopics {
-            queries: "/queries".into(),
-            decisions: "/decision".into(),
-            observation: "/observation".into(),
-            novice: "/novice/command".into(),
-            expert: "/expert/command".into(),
-            episode: "/episode".into(),
-        },
-        true,
-        true,
-    );
+    let mut rec = Recorder::new(RecorderTopics::in_namespace("/"), true, true);
     rec.open(&bag, Vec::new());
     let mut outs: Vec<Outcome> = Vec::new();
     let emit = |rec: &mut Recorder, o: Vec<Outcome>, outs: &mut Vec<Outcome>| {

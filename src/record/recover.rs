@@ -9,16 +9,14 @@
 //! renamed over it; the old bytes stay as `NAME.mcap.orig` unless told otherwise. Then
 //! `metadata.yaml` is rewritten from what the files hold. A second run changes nothing.
 
-use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use mcap::records::Metadata;
 use mcap::WriteOptions;
 
 use super::reader::{bag_files, read_bag, scan_bytes, scan_contents, FileScan, FileState};
-use super::writer::{bag_metadata_yaml, sync_dir, write_bag_metadata};
+use super::writer::{finish_rosbag2, sync_dir, write_bag_metadata};
 use super::RecordError;
 
 /// What recovery did to one file.
@@ -89,14 +87,7 @@ fn write_complete(out: &Path, name: &str, scan: &FileScan) -> Result<(), RecordE
         w.write_metadata(m)?;
     }
     let (info, _) = scan_contents(name, scan);
-    let mut meta = BTreeMap::new();
-    meta.insert("serialized_metadata".to_owned(), bag_metadata_yaml(&[info]));
-    meta.insert("ROS_DISTRO".to_owned(), "jazzy".to_owned());
-    w.write_metadata(&Metadata {
-        name: "rosbag2".to_owned(),
-        metadata: meta,
-    })?;
-    w.finish()?;
+    finish_rosbag2(&mut w, &info)?;
     let mut inner = w.into_inner();
     inner.flush().map_err(&io)?;
     drop(inner);

@@ -353,17 +353,7 @@ impl BagWriter {
     /// then `metadata.yaml`.
     pub fn close(&mut self) -> Result<(), RecordError> {
         let mut w = self.writer.take().ok_or(RecordError::Closed)?;
-        let mut meta = BTreeMap::new();
-        meta.insert(
-            "serialized_metadata".to_owned(),
-            bag_metadata_yaml(&[self.this_file_info()]),
-        );
-        meta.insert("ROS_DISTRO".to_owned(), "jazzy".to_owned());
-        w.write_metadata(&Metadata {
-            name: "rosbag2".to_owned(),
-            metadata: meta,
-        })?;
-        w.finish()?;
+        finish_rosbag2(&mut w, &self.this_file_info())?;
         let mut inner = w.into_inner();
         inner.flush().map_err(|source| RecordError::Io {
             path: self.path.clone(),
@@ -461,6 +451,26 @@ pub fn write_bag_metadata(dir: &Path, files: &[FileInfo]) -> Result<bool, Record
 
 /// fsyncs a directory so that a rename in it is durable (best effort: not every file system
 /// lets a directory be opened for that).
+/// Ends an MCAP file as rosbag2 does: the `rosbag2` metadata record (this file's
+/// `serialized_metadata`, `ROS_DISTRO`), then the summary and the footer.
+pub(crate) fn finish_rosbag2<W: std::io::Write + std::io::Seek>(
+    w: &mut Writer<W>,
+    info: &FileInfo,
+) -> Result<(), RecordError> {
+    let mut meta = BTreeMap::new();
+    meta.insert(
+        "serialized_metadata".to_owned(),
+        bag_metadata_yaml(std::slice::from_ref(info)),
+    );
+    meta.insert("ROS_DISTRO".to_owned(), "jazzy".to_owned());
+    w.write_metadata(&Metadata {
+        name: "rosbag2".to_owned(),
+        metadata: meta,
+    })?;
+    w.finish()?;
+    Ok(())
+}
+
 pub(crate) fn sync_dir(dir: &Path) {
     if let Ok(d) = File::open(dir) {
         let _ = d.sync_all();

@@ -43,6 +43,22 @@ pub struct RecorderTopics {
     pub episode: String,
 }
 
+impl RecorderTopics {
+    /// The node's default topics under namespace `ns` (`/` or `/robot1`), without remapping.
+    pub fn in_namespace(ns: &str) -> RecorderTopics {
+        let ns = ns.trim_end_matches('/');
+        let t = |name: &str| format!("{ns}/{name}");
+        RecorderTopics {
+            queries: t(crate::record::QUERIES_TOPIC),
+            decisions: t("decision"),
+            observation: t("observation"),
+            novice: t("novice/command"),
+            expert: t("expert/command"),
+            episode: t(crate::record::EPISODE_TOPIC),
+        }
+    }
+}
+
 /// The arbiter's recorder (see the module docs).
 pub struct Recorder {
     pub state: RecordingState,
