@@ -164,10 +164,20 @@ if [[ $DO_PY -eq 1 ]]; then
         say "bagger_msgs up to date"
     fi
 
-    # sim_bridge itself, importable from anywhere (`python -m sim_bridge`): a .pth file naming
-    # its folder is what an editable install amounts to, without needing a build backend.
-    SITE="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
-    printf '%s\n' "$ROOT/sim_bridge" >"$SITE/bagger_sim_bridge.pth"
+    # sim_bridge itself, as an editable install (`python -m sim_bridge` from anywhere, edits
+    # live). --no-deps: its dependencies are the pinned wheels above; --no-build-isolation: the
+    # venv's own setuptools (>= 64, PEP 660) builds it, nothing is fetched for the build.
+    SB_HASH="$(hash_files "$ROOT/sim_bridge/pyproject.toml")-$(cat "$STAMPS/pip")"
+    if ! stamp_ok sim_bridge "$SB_HASH" || ! "$VENV/bin/python" -I -c 'import sim_bridge.tasks' >/dev/null 2>&1; then
+        say "installing sim_bridge (pip install -e)"
+        SITE="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+        rm -f "$SITE/bagger_sim_bridge.pth"   # the path file of earlier set-ups
+        run_logged "$BUILD/sim_bridge-install.log" "$VENV/bin/python" -m pip install \
+            --disable-pip-version-check -q --no-deps --no-build-isolation -e "$ROOT/sim_bridge"
+        stamp_set sim_bridge "$SB_HASH"
+    else
+        say "sim_bridge up to date"
+    fi
 fi
 
 # ---------------------------------------------------------------- Rust

@@ -12,7 +12,9 @@ usage() {
     cat <<'EOF'
 Usage: launch_scripts/test.sh [options] [-- PYTEST_ARGS...]
 
-Runs, in order: launch_scripts/setup.sh (venv, wheels, bagger_msgs, release binary),
+Runs, in order: launch_scripts/setup.sh (venv, wheels, bagger_msgs, release binary), the checks
+(`cargo fmt --check`, `cargo clippy --all-targets -- -D warnings`, `ruff check`, `mypy` on
+sim_bridge; the first that fails stops the run with one line saying which and how to fix it),
 `cargo test` (built outside, run inside an isolated network namespace), and pytest over
 sim_bridge/tests and tests/python (inside the namespace; includes tests/python/test_e2e_reacher.py,
 five Reacher episodes in lockstep through sim, expert, novice and arbiter). Logs go to
@@ -22,6 +24,7 @@ Options:
   --no-cargo     skip cargo test
   --no-python    skip pytest
   --no-setup     skip setup.sh
+  --no-checks    skip fmt, clippy, ruff and mypy
   -h, --help     show this help
 Arguments after `--` go to pytest (e.g. -- -k e2e).
 EOF
@@ -30,12 +33,14 @@ EOF
 DO_CARGO=1
 DO_PY=1
 DO_SETUP=1
+DO_CHECKS=1
 PYTEST_EXTRA=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --no-cargo) DO_CARGO=0 ;;
         --no-python) DO_PY=0 ;;
         --no-setup) DO_SETUP=0 ;;
+        --no-checks) DO_CHECKS=0 ;;
         -h|--help) usage; exit 0 ;;
         --) shift; PYTEST_EXTRA=("$@"); break ;;
         *) echo "test.sh: unknown option '$1' (see --help)" >&2; exit 2 ;;
@@ -65,6 +70,25 @@ if [[ $DO_SETUP -eq 1 ]]; then
 fi
 
 CARGO="${CARGO:-$(command -v cargo || echo "$HOME/.cargo/bin/cargo")}"
+if [[ $DO_CHECKS -eq 1 ]]; then
+    section "checks: cargo fmt, clippy, ruff, mypy"
+    check() {
+        local what=$1 fix=$2
+        shift 2
+        if ! ( cd "$ROOT" && "$@" ) >"$LOGS/check.log" 2>&1; then
+            tail -n 40 "$LOGS/check.log"
+            echo "[test] check failed: $what (fix: $fix); nothing else runs" >&2
+            echo "total: 0 passed, 1 failed"
+            exit 1
+        fi
+        echo "[test] $what: ok"
+    }
+    check "cargo fmt --check" "cargo fmt" "$CARGO" fmt --check
+    check "cargo clippy --all-targets -- -D warnings" "the warnings above" \
+        "$CARGO" clippy --quiet --all-targets -- -D warnings
+    check "ruff check" ".venv/bin/ruff check --fix, or by hand" "$ROOT/.venv/bin/ruff" check --quiet .
+    check "mypy sim_bridge" "the errors above" bash -c 'cd sim_bridge && ../.venv/bin/mypy --no-error-summary'
+fi
 if [[ $DO_CARGO -eq 1 ]]; then
     section "cargo test"
     [[ -x "$CARGO" ]] || { echo "[test] cargo not found (install Rust >= 1.88)" >&2; exit 1; }

@@ -14,7 +14,7 @@ UNIT = {"ps": 1e-12, "ns": 1e-9, "µs": 1e-6, "us": 1e-6, "ms": 1e-3, "s": 1.0}
 def jsonl(path):
     if not os.path.exists(path):
         return []
-    return [json.loads(l) for l in open(path) if l.strip().startswith("{")]
+    return [json.loads(line) for line in open(path) if line.strip().startswith("{")]
 
 
 def criterion(path):
@@ -57,9 +57,9 @@ def main():
         rows.append(("  (criterion mean of the decision)", crit["decision/bagger_reacher"], "", None, ""))
     for n in (1000, 5000, 25000):
         rows.append((f"retrain novice+psi, 20 epochs, |D|={n}", crit.get(f"retrain/{n}"), "NumPy", npy.get(f"retrain/{n}", {}).get("seconds"), ""))
-    print(f"| benchmark | bagger (Rust) | peer | peer time | ratio (peer / bagger) |")
+    print("| benchmark | bagger (Rust) | peer | peer time | ratio (peer / bagger) |")
     print("|---|---|---|---|---|")
-    for name, b, pn, p, note in rows:
+    for name, b, pn, p, _note in rows:
         ratio = f"{p / b:.1f}x" if (b and p) else ""
         print(f"| {name} | {fmt(b)} | {pn} | {fmt(p) if pn else ''} | {ratio} |")
     if torch:

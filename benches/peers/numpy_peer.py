@@ -34,7 +34,7 @@ def data(n):
 
 
 def init(sizes, r):
-    return [(r.standard_normal((o, i)) * np.sqrt(2.0 / i), np.zeros(o)) for i, o in zip(sizes[:-1], sizes[1:])]
+    return [(r.standard_normal((o, i)) * np.sqrt(2.0 / i), np.zeros(o)) for i, o in zip(sizes[:-1], sizes[1:], strict=True)]
 
 
 def decision_numpy(params, xm, xs, ym, ys, x, rng):
@@ -124,7 +124,7 @@ def torch_peers(out):
     x1 = torch.zeros(M, OBS)
     with torch.no_grad():
         times = []
-        for i in range(3000):
+        for _i in range(3000):
             t0 = time.perf_counter_ns()
             o = psi(x1)[:, 0]
             _ = (o.mean() + 2 * o.std()).item()

@@ -177,7 +177,9 @@ def _eval_expert(args: argparse.Namespace) -> int:
     rets, lens, dists = [], [], []
     for s in range(args.first_seed, args.first_seed + args.seeds):
         r, n, d = rollout_expert(args.task, s)
-        rets.append(r), lens.append(n), dists.append(d)
+        rets.append(r)
+        lens.append(n)
+        dists.append(d)
     wall = time.perf_counter() - t0
     rets_a = np.array(rets)
     print(f"task {args.task}, {args.seeds} seeds from {args.first_seed}: return "

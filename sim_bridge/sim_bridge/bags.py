@@ -12,6 +12,7 @@ import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader
@@ -36,7 +37,7 @@ def mcap_files(root: Path) -> list[Path]:
     return sorted(root.rglob("*.mcap")) if root.is_dir() else [root]
 
 
-def iter_messages(path: Path, schema_name: str) -> Iterator[tuple[str, object]]:
+def iter_messages(path: Path, schema_name: str) -> Iterator[tuple[str, Any]]:
     """(topic, decoded message) for every message of `schema_name` in one file."""
     with path.open("rb") as f:
         reader = NonSeekingReader(f, decoder_factories=[DecoderFactory()])

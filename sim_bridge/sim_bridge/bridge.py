@@ -235,9 +235,10 @@ class SimBridge:
             frames.append(self._render())
         for k in range(self.task.max_steps):
             self._publish_obs(e, k, obs)
+            action: np.ndarray | None
             if self.cfg.mode == "lockstep":
                 self._wait(
-                    lambda: (e, k) in self._commands,
+                    lambda key=(e, k): key in self._commands,
                     self.cfg.step_timeout_s,
                     f"the command for episode {e} step {k} on '{self.sub_cmd.topic_name}'",
                 )

@@ -37,12 +37,12 @@ def check(model_path, expected_path):
     nov = json.loads(md["novice"])
     lo = np.array([-np.inf if b[0] is None else b[0] for b in nov["bounds"]])
     hi = np.array([np.inf if b[1] is None else b[1] for b in nov["bounds"]])
-    for s, a in zip(exp["states"], exp["actions"]):
+    for s, a in zip(exp["states"], exp["actions"], strict=True):
         got = np.clip(mlp_forward(t, "novice", nov["net"], np.array(s)), lo, hi)
         assert np.allclose(got, a, rtol=1e-12, atol=1e-12), (got, a)
     pred = json.loads(md["predictor"])
     assert pred["kind"] == "mc_dropout"
-    for s, m in zip(exp["states"], exp["psi_deterministic"]):
+    for s, m in zip(exp["states"], exp["psi_deterministic"], strict=True):
         got = mlp_forward(t, "psi", pred["meta"]["net"], np.array(s))
         assert np.allclose(got, m, rtol=1e-12, atol=1e-12), (got, m)
     assert t["psi.calibration"].shape == (2,)

@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-if str(ROOT / "sim_bridge") not in sys.path:
-    sys.path.insert(0, str(ROOT / "sim_bridge"))
 
 
 def network_is_isolated() -> bool:

@@ -156,7 +156,9 @@ def test_kill_9_then_resume_continues_with_the_next_episode(loop, tmp_path: Path
         stop(p)
     # The file left by kill -9 has no summary: the ROS tools' readers refuse it until
     # `bagger recover` rewrites it (and metadata.yaml).
-    with pytest.raises(Exception):
+    from rosbags.highlevel import AnyReaderError
+
+    with pytest.raises(AnyReaderError):
         any_reader_count(record)
     out = subprocess.run([str(BAGGER), "recover", str(record)], capture_output=True, text=True,
                          timeout=60)

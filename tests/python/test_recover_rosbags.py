@@ -104,9 +104,12 @@ def test_a_cut_off_bag_opens_in_rosbags_and_mcap_after_recover(decisions_bag: Pa
     f.write_bytes(full[:cut])
     before = streamed(full[:cut])
     # The ROS tools refuse the cut-off file.
-    with pytest.raises(Exception):
+    from mcap.exceptions import McapError
+    from rosbags.highlevel import AnyReaderError
+
+    with pytest.raises(AnyReaderError):
         any_reader_count(bag)
-    with pytest.raises(Exception):
+    with pytest.raises((McapError, AssertionError, EOFError, ValueError)):
         seek_read(f)
 
     p = subprocess.run([str(bagger_bin()), "recover", str(bag)], capture_output=True, text=True, timeout=120)

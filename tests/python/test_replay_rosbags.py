@@ -73,7 +73,8 @@ def synthetic_spec(n: int) -> dict:
         states.append(s)
         expert.append(a)
         novice.append([a[0] + 0.3 * s[5] * s[7], a[1] - 0.2 * s[6]])
-    return {"t0_ns": 1_700_000_000_000_000_000, "dt_ns": 20_000_000, "states": states, "novice": novice, "expert": expert}
+    return {"t0_ns": 1_700_000_000_000_000_000, "dt_ns": 20_000_000, "states": states, "novice": novice,
+            "expert": expert}
 
 
 def read_decisions(out_dir: Path) -> list[tuple[int, object]]:
@@ -86,7 +87,7 @@ def read_decisions(out_dir: Path) -> list[tuple[int, object]]:
     for f in files:
         with open(f, "rb") as fh:
             reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-            for schema, channel, message, decoded in reader.iter_decoded_messages():
+            for schema, _channel, message, decoded in reader.iter_decoded_messages():
                 assert schema.name == "bagger_msgs/msg/Decision", schema.name
                 res.append((message.log_time, decoded))
     return res
@@ -136,9 +137,10 @@ def test_bad_bag_is_one_line_error(tmp_path: Path) -> None:
     data = mcap_file.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[:20])
-    p = subprocess.run([str(bagger_bin()), "replay", str(cut), "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    p = subprocess.run([str(bagger_bin()), "replay", str(cut), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True)
     assert p.returncode != 0
-    lines = [l for l in p.stderr.strip().splitlines() if l.strip()]
+    lines = [line for line in p.stderr.strip().splitlines() if line.strip()]
     assert len(lines) == 1 and str(cut) in lines[0], p.stderr
     assert "panicked" not in p.stderr
 

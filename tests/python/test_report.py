@@ -16,7 +16,7 @@ def _write_run(path: Path, returns: list[float], queries: list[int], expert: lis
     with (path / "metrics.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)
         w.writeheader()
-        for e, (r, q, x) in enumerate(zip(returns, queries, expert)):
+        for e, (r, q, x) in enumerate(zip(returns, queries, expert, strict=True)):
             row = {c: 0 for c in COLUMNS}
             row.update(episode=e, episode_return=r, length=50, queries=q, expert_steps=x, wall_s=0.1,
                        terminated=(terminated or [0] * len(returns))[e])

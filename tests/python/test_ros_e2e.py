@@ -7,7 +7,6 @@ by hand: tests/python/run_isolated.sh .venv/bin/python -m pytest tests/python/te
 from __future__ import annotations
 
 import math
-import os
 import time
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from bagger_msgs.msg import Decision, EpisodeEvent
 import shutil
 
-from ros_harness import ACT_DIM, OBS_DIM, ScriptedSim, start_arbiter, start_nodes, state
+from ros_harness import ACT_DIM, OBS_DIM, ScriptedSim, start_arbiter, start_nodes
 
 STEPS = 40
 K = 2.0
@@ -112,7 +111,7 @@ def read_mcap_queries(bag: Path):
                 assert summary.schemas[ch.schema_id].encoding == "ros2msg"
             meta = {m.name: m.metadata for m in reader.iter_metadata()}
             assert "serialized_metadata" in meta["rosbag2"]
-            for schema, channel, message, decoded in reader.iter_decoded_messages(topics=["/queries"]):
+            for _schema, _channel, message, decoded in reader.iter_decoded_messages(topics=["/queries"]):
                 assert message.data[:4] == b"\x00\x01\x00\x00"
                 out.append(decoded)
     return out
@@ -218,7 +217,7 @@ def test_loop_ucb_recording_swaps_and_runtime_tau(ros, tmp_path: Path) -> None:
     for reader in (read_mcap_queries, read_rosbags_queries):
         qs = reader(bag)
         assert len(qs) == len(acked), reader.__name__
-        for q, d in zip(qs, acked):
+        for q, d in zip(qs, acked, strict=True):
             key = (q.episode, q.step)
             assert key == (d.episode, d.step)
             assert list(q.observation) == sim.sent.obs[key]

@@ -16,7 +16,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import rclpy
 from bagger_msgs.msg import ArbiterStatus, Command, Decision, EpisodeEvent, Observation
