@@ -9,6 +9,119 @@
 
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
+/// Size limits of decoded messages (docs/ARCHITECTURE.md, "Message size limits"). Far above
+/// what a robot sends (the Reacher: 10 observations, 2 actions; a humanoid: a few hundred), far
+/// below what hurts the node: a sequence or string above its limit fails to decode (the node
+/// counts a malformed message) after at most `limit` elements were read, however long the
+/// sequence says it is.
+pub mod limits {
+    /// Elements of any sequence (`float64[]` data, `string[]`, `KeyValue[]`, ...) but
+    /// `PolicyUpdate.model`: 65 536 float64 are 512 KiB.
+    pub const MAX_SEQUENCE_LEN: usize = 65_536;
+    /// Bytes of any string.
+    pub const MAX_STRING_BYTES: usize = 65_536;
+    /// Bytes of `PolicyUpdate.model` (a serialised novice + predictor; the Reacher's are
+    /// tens of KiB, a 256-point sparse GP about 1 MiB).
+    pub const MAX_MODEL_BYTES: usize = 16 << 20;
+    /// The largest DDS sample a node reassembles when it subscribes to no PolicyUpdate:
+    /// a message of one full-length float64 sequence (512 KiB) plus headroom.
+    pub const MAX_SAMPLE_BYTES: usize = 1 << 20;
+    /// The largest DDS sample for a node that subscribes to `novice/policy`.
+    pub const MAX_POLICY_SAMPLE_BYTES: usize = MAX_MODEL_BYTES + (64 << 10);
+}
+
+/// serde `deserialize_with` helpers that enforce [`limits`] while decoding, before the
+/// oversized part is allocated. cdr-encoding's `SeqAccess` gives no size hint, so a sequence is
+/// refused when its `limit + 1`-th element arrives (at most `limit` were kept); a string is
+/// refused from its length, before it is copied.
+mod bounded {
+    use std::{fmt, marker::PhantomData};
+
+    use serde::de::{Deserialize, Deserializer, Error, SeqAccess, Visitor};
+
+    use super::limits::{MAX_MODEL_BYTES, MAX_SEQUENCE_LEN, MAX_STRING_BYTES};
+
+    struct SeqVisitor<T>(usize, PhantomData<T>);
+
+    impl<'de, T: Deserialize<'de>> Visitor<'de> for SeqVisitor<T> {
+        type Value = Vec<T>;
+
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            write!(f, "a sequence of at most {} elements", self.0)
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<T>, A::Error> {
+            let limit = self.0;
+            if let Some(n) = seq.size_hint() {
+                if n > limit {
+                    return Err(A::Error::invalid_length(n, &self));
+                }
+            }
+            // Grows as elements arrive: a sequence's announced length allocates nothing.
+            let mut out = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(limit));
+            while let Some(x) = seq.next_element()? {
+                if out.len() == limit {
+                    return Err(A::Error::invalid_length(limit + 1, &self));
+                }
+                out.push(x);
+            }
+            Ok(out)
+        }
+    }
+
+    fn seq_at_most<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
+        d: D,
+        limit: usize,
+    ) -> Result<Vec<T>, D::Error> {
+        d.deserialize_seq(SeqVisitor(limit, PhantomData))
+    }
+
+    /// A sequence of at most [`MAX_SEQUENCE_LEN`] elements.
+    pub fn vec<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Vec<T>, D::Error> {
+        seq_at_most(d, MAX_SEQUENCE_LEN)
+    }
+
+    /// `PolicyUpdate.model`: at most [`MAX_MODEL_BYTES`].
+    pub fn model_bytes<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<u8>, D::Error> {
+        seq_at_most(d, MAX_MODEL_BYTES)
+    }
+
+    struct StringVisitor;
+
+    impl StringVisitor {
+        fn check<E: Error>(&self, len: usize) -> Result<(), E> {
+            if len > MAX_STRING_BYTES {
+                Err(E::invalid_length(len, self))
+            } else {
+                Ok(())
+            }
+        }
+    }
+
+    impl<'de> Visitor<'de> for StringVisitor {
+        type Value = String;
+
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            write!(f, "a string of at most {MAX_STRING_BYTES} bytes")
+        }
+
+        fn visit_str<E: Error>(self, v: &str) -> Result<String, E> {
+            self.check(v.len())?;
+            Ok(v.to_owned())
+        }
+
+        fn visit_string<E: Error>(self, v: String) -> Result<String, E> {
+            self.check(v.len())?;
+            Ok(v)
+        }
+    }
+
+    /// A string of at most [`MAX_STRING_BYTES`].
+    pub fn string<'de, D: Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+        d.deserialize_string(StringVisitor)
+    }
+}
+
 /// A ROS 2 message type: its name, its `.msg` definition and its fields.
 pub trait RosMessage: Serialize + DeserializeOwned + Default + Clone + Send + 'static {
     /// Interface package, e.g. `bagger_msgs`.
@@ -62,6 +175,7 @@ impl Time {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Header {
     pub stamp: Time,
+    #[serde(deserialize_with = "bounded::string")]
     pub frame_id: String,
 }
 
@@ -117,6 +231,7 @@ pub struct Observation {
     pub header: Header,
     pub episode: u32,
     pub step: u32,
+    #[serde(deserialize_with = "bounded::vec")]
     pub data: Vec<f64>,
 }
 bagger_msg!(
@@ -137,6 +252,7 @@ pub struct Command {
     pub episode: u32,
     pub step: u32,
     pub model_version: u64,
+    #[serde(deserialize_with = "bounded::vec")]
     pub data: Vec<f64>,
 }
 bagger_msg!(
@@ -203,6 +319,7 @@ pub struct Decision {
     pub sigma: f64,
     pub ucb: f64,
     pub tau: f64,
+    #[serde(deserialize_with = "bounded::string")]
     pub reason: String,
     pub query: bool,
     pub model_version: u64,
@@ -265,7 +382,9 @@ pub struct ArbiterStatus {
     pub dataset_size: u64,
     pub queries_total: u64,
     pub last_retrain_s: f64,
+    #[serde(deserialize_with = "bounded::string")]
     pub gate: String,
+    #[serde(deserialize_with = "bounded::string")]
     pub predictor: String,
     pub recording_ok: bool,
     pub labels_unrecorded: u64,
@@ -294,7 +413,9 @@ bagger_msg!(
 pub struct PolicyUpdate {
     pub header: Header,
     pub model_version: u64,
+    #[serde(deserialize_with = "bounded::string")]
     pub format: String,
+    #[serde(deserialize_with = "bounded::model_bytes")]
     pub model: Vec<u8>,
 }
 impl PolicyUpdate {
@@ -318,8 +439,11 @@ pub struct QueriedSample {
     pub episode: u32,
     pub step: u32,
     pub model_version: u64,
+    #[serde(deserialize_with = "bounded::vec")]
     pub observation: Vec<f64>,
+    #[serde(deserialize_with = "bounded::vec")]
     pub expert_action: Vec<f64>,
+    #[serde(deserialize_with = "bounded::vec")]
     pub novice_action: Vec<f64>,
     pub mu: f64,
     pub sigma: f64,
@@ -355,6 +479,7 @@ uint32 data_offset
 /// std_msgs/MultiArrayDimension.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct MultiArrayDimension {
+    #[serde(deserialize_with = "bounded::string")]
     pub label: String,
     pub size: u32,
     pub stride: u32,
@@ -363,6 +488,7 @@ pub struct MultiArrayDimension {
 /// std_msgs/MultiArrayLayout.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct MultiArrayLayout {
+    #[serde(deserialize_with = "bounded::vec")]
     pub dim: Vec<MultiArrayDimension>,
     pub data_offset: u32,
 }
@@ -371,6 +497,7 @@ pub struct MultiArrayLayout {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Float64MultiArray {
     pub layout: MultiArrayLayout,
+    #[serde(deserialize_with = "bounded::vec")]
     pub data: Vec<f64>,
 }
 impl RosMessage for Float64MultiArray {
@@ -392,9 +519,13 @@ float64[]         data
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct JointState {
     pub header: Header,
+    #[serde(deserialize_with = "bounded::vec")]
     pub name: Vec<String>,
+    #[serde(deserialize_with = "bounded::vec")]
     pub position: Vec<f64>,
+    #[serde(deserialize_with = "bounded::vec")]
     pub velocity: Vec<f64>,
+    #[serde(deserialize_with = "bounded::vec")]
     pub effort: Vec<f64>,
 }
 impl RosMessage for JointState {
@@ -436,7 +567,9 @@ KeyValue[] values
 /// diagnostic_msgs/KeyValue.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct KeyValue {
+    #[serde(deserialize_with = "bounded::string")]
     pub key: String,
+    #[serde(deserialize_with = "bounded::string")]
     pub value: String,
 }
 
@@ -444,9 +577,13 @@ pub struct KeyValue {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct DiagnosticStatus {
     pub level: u8,
+    #[serde(deserialize_with = "bounded::string")]
     pub name: String,
+    #[serde(deserialize_with = "bounded::string")]
     pub message: String,
+    #[serde(deserialize_with = "bounded::string")]
     pub hardware_id: String,
+    #[serde(deserialize_with = "bounded::vec")]
     pub values: Vec<KeyValue>,
 }
 impl DiagnosticStatus {
@@ -460,6 +597,7 @@ impl DiagnosticStatus {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct DiagnosticArray {
     pub header: Header,
+    #[serde(deserialize_with = "bounded::vec")]
     pub status: Vec<DiagnosticStatus>,
 }
 impl RosMessage for DiagnosticArray {

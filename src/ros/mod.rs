@@ -190,19 +190,30 @@ pub fn subscription<M: RosMessage>(
     Ok((full, s))
 }
 
-/// Initialises `env_logger` at the `--log-level` given (else `RUST_LOG`, else info).
+/// Initialises `env_logger` at the `--log-level` given (else `RUST_LOG`, else info), and sets
+/// the process's DDS sample size limit to [`MAX_POLICY_SAMPLE_BYTES`] (every node calls this
+/// before it opens DDS; see [`limit_message_sizes`] for a lower one).
 pub fn init_logging(level: Option<&str>) {
     let filter = match level {
         Some("fatal") => "error".to_owned(),
         Some(l) => l.to_lowercase(),
         None => std::env::var("RUST_LOG").unwrap_or_else(|_| "info".to_owned()),
     };
-    // RustDDS is chatty at info.
-    let spec = format!("rustdds=error,ros2_client=warn,{filter}");
+    // RustDDS is chatty at info. `rustdds::structure::sequence_number` is off: its only lines
+    // are `from_base_and_set` truncating an ACKNACK / NACK_FRAG set to the 256 numbers RTPS
+    // allows (spec-correct, and the rest is asked for in the next NACK), logged at ERROR on
+    // every NACK of a sample of more than 256 fragments: 1902 lines in 20 s for one 80 MB
+    // command (issue 10, item 7), and nothing a user can act on. `rustdds::oversized_sample`
+    // (the vendored patch) is the one warning per sample dropped by `limit_message_sizes`.
+    let spec = format!(
+        "rustdds=error,rustdds::structure::sequence_number=off,rustdds::oversized_sample=warn,\
+         ros2_client=warn,{filter}"
+    );
     let _ = env_logger::Builder::new()
         .parse_filters(&spec)
         .format_timestamp_millis()
         .try_init();
+    limit_message_sizes(MAX_POLICY_SAMPLE_BYTES);
 }
 
 /// Resolves on SIGINT (Ctrl-C) or SIGTERM (what launch scripts, systemd and `ros2 launch` send),
@@ -221,4 +232,17 @@ pub async fn shutdown_signal() {
             let _ = tokio::signal::ctrl_c().await;
         }
     }
+}
+
+pub use crate::msgs::limits::{MAX_POLICY_SAMPLE_BYTES, MAX_SAMPLE_BYTES};
+
+/// The largest DDS sample (serialized bytes) this process reassembles, for every participant
+/// and reader in it: the vendored RustDDS (vendor/README.md) drops the fragments of a larger
+/// sample before allocating it, logs one warning per sample, and a reliable reader acknowledges
+/// it as if the writer had sent a GAP, so the samples after it are delivered. Samples that fit
+/// in one datagram (below about 64 KiB) are not fragmented and never reach this check; the
+/// decoders' own limits (`msgs::limits`) refuse them. A node that subscribes to no
+/// PolicyUpdate (the arbiter) can use [`MAX_SAMPLE_BYTES`].
+pub fn limit_message_sizes(max_sample_bytes: usize) {
+    rustdds::set_max_sample_size(max_sample_bytes);
 }

@@ -5,8 +5,9 @@ namespace.
 The user's report: the command never reached the arbiter, RustDDS logged 4,515 `max size (256)
 exceeded` ERROR lines and the arbiter's memory went from 17 MB to 376 MB. What must hold now:
 a few log lines at most, the arbiter's peak RSS (VmHWM) far below the message's size, the
-oversized sample counted as malformed in /diagnostics, and the arbiter still answering the
-steps after it.
+oversized samples dropped with one warning (above the DDS sample limit) or counted as malformed
+in /diagnostics (a sequence above the decoder's limit), and the arbiter still answering the
+steps after them on the same topic.
 
 Run by hand: launch_scripts/isolated.sh .venv/bin/python -m pytest tests/python/test_message_size.py
 (BAGGER_BIN picks the binary; BAGGER_SIZE_REPORT=FILE writes the figures as JSON).
@@ -25,9 +26,10 @@ import rclpy
 from bagger_msgs.msg import Command, EpisodeEvent
 from ros_harness import ScriptedSim, start_nodes
 
-HUGE_ELEMENTS = 10_000_000  # 80 MB of float64, the user's message
+HUGE_ELEMENTS = 10_000_000  # 80 MB of float64, the user's message: above the DDS limit
+LONG_ELEMENTS = 70_000  # 560 KB: below every DDS limit, above the decoder's 65 536 elements
 SETTLE_S = float(os.environ.get("BAGGER_SIZE_SETTLE_S", "20"))
-MAX_RSS_KB = 100 * 1024  # the message alone is 78 MiB
+MAX_RSS_KB = 64 * 1024  # the 80 MB message alone is 78 MiB; the arbiter idles at about 18 MiB
 MAX_ERROR_LINES = 3
 
 
@@ -80,6 +82,12 @@ def test_an_80_mb_command_neither_floods_the_log_nor_the_memory(isolated_dds, ro
         t0 = time.monotonic()
         sim.exp_pub.publish(huge)
         del huge
+        # A sequence a little too long for the decoder, on the same topic right after.
+        long = Command()
+        long.header.stamp = sim.get_clock().now().to_msg()
+        long.episode, long.step, long.model_version = 0, 2, 0
+        long.data = [0.5] * LONG_ELEMENTS
+        sim.exp_pub.publish(long)
         # Let RustDDS receive (or refuse) it, and the writer repair whatever it asks for.
         sim.spin_until(lambda: False, SETTLE_S)
         settle = time.monotonic() - t0
@@ -103,6 +111,7 @@ def test_an_80_mb_command_neither_floods_the_log_nor_the_memory(isolated_dds, ro
             "max_size_256_lines": text.count("max size (256) exceeded"),
             "malformed_messages": malformed(sim),
             "log_lines": len(text.splitlines()),
+            "dropped_sample_warnings": text.count("Dropping sample"),
             "size_log_lines": [l for l in text.splitlines() if "size" in l.lower()][:5],
         }
         print(json.dumps(figures, indent=1))
@@ -110,7 +119,10 @@ def test_an_80_mb_command_neither_floods_the_log_nor_the_memory(isolated_dds, ro
             Path(os.environ["BAGGER_SIZE_REPORT"]).write_text(json.dumps(figures, indent=1))
         assert figures["error_lines"] <= MAX_ERROR_LINES, error_lines[:5]
         assert figures["hwm_after_kb"] <= MAX_RSS_KB, figures
-        assert (figures["malformed_messages"] or 0) >= 1, figures
+        # The 80 MB one is dropped by RustDDS (one warning), the 70 000-element one refused by
+        # the decoder (a malformed message in /diagnostics).
+        assert 1 <= figures["dropped_sample_warnings"] <= 2, figures
+        assert figures["malformed_messages"] == 1, figures
     finally:
         arb.stop()
         sim.destroy_node()
