@@ -26,8 +26,13 @@ pub mod limits {
     /// The largest DDS sample a node reassembles when it subscribes to no PolicyUpdate:
     /// a message of one full-length float64 sequence (512 KiB) plus headroom.
     pub const MAX_SAMPLE_BYTES: usize = 1 << 20;
-    /// The largest DDS sample for a node that subscribes to `novice/policy`.
-    pub const MAX_POLICY_SAMPLE_BYTES: usize = MAX_MODEL_BYTES + (64 << 10);
+    /// The largest DDS sample for a node that subscribes to `novice/policy`: the largest
+    /// model plus its two strings (frame_id, format) at their limit.
+    pub const MAX_POLICY_SAMPLE_BYTES: usize = MAX_MODEL_BYTES + (256 << 10);
+
+    // Each DDS limit fits the largest message it must let through (checked at compile time).
+    const _: () = assert!(MAX_POLICY_SAMPLE_BYTES > MAX_MODEL_BYTES + 2 * MAX_STRING_BYTES);
+    const _: () = assert!(MAX_SAMPLE_BYTES > 8 * MAX_SEQUENCE_LEN + 2 * MAX_STRING_BYTES);
 }
 
 /// serde `deserialize_with` helpers that enforce [`limits`] while decoding, before the
@@ -810,5 +815,88 @@ mod tests {
         let (back, _) =
             cdr_encoding::from_bytes::<Decision, byteorder::LittleEndian>(&bytes).expect("decode");
         assert_eq!(back, d);
+    }
+    fn encode<M: RosMessage>(m: &M) -> Vec<u8> {
+        cdr_encoding::to_vec::<_, byteorder::LittleEndian>(m).expect("encode")
+    }
+
+    fn decode<M: RosMessage>(bytes: &[u8]) -> Result<M, cdr_encoding::Error> {
+        cdr_encoding::from_bytes::<M, byteorder::LittleEndian>(bytes).map(|(m, _)| m)
+    }
+
+    fn command(len: usize) -> Command {
+        Command {
+            episode: 1,
+            step: 2,
+            data: vec![0.25; len],
+            ..Command::default()
+        }
+    }
+
+    #[test]
+    fn sequences_up_to_the_limit_decode_and_longer_ones_are_refused() {
+        let ok = command(limits::MAX_SEQUENCE_LEN);
+        assert_eq!(decode::<Command>(&encode(&ok)).expect("at the limit"), ok);
+        let err = decode::<Command>(&encode(&command(limits::MAX_SEQUENCE_LEN + 1)))
+            .expect_err("one element above the limit");
+        assert!(err.to_string().contains("at most 65536"), "{err}");
+        // Every other sequence field too.
+        let q = QueriedSample {
+            expert_action: vec![0.0; limits::MAX_SEQUENCE_LEN + 1],
+            ..QueriedSample::default()
+        };
+        assert!(decode::<QueriedSample>(&encode(&q)).is_err());
+        let j = JointState {
+            name: vec![String::new(); limits::MAX_SEQUENCE_LEN + 1],
+            ..JointState::default()
+        };
+        assert!(decode::<JointState>(&encode(&j)).is_err());
+    }
+
+    #[test]
+    fn an_announced_length_allocates_nothing() {
+        // A Command whose data announces u32::MAX elements (34 GB) and carries two: refused
+        // (a decoder that preallocated the announced length would abort here).
+        let mut bytes = encode(&command(2));
+        let len_at = bytes
+            .windows(4)
+            .rposition(|w| w == 2u32.to_le_bytes())
+            .expect("the data length");
+        assert_eq!(&bytes[len_at..len_at + 4], &2u32.to_le_bytes());
+        bytes[len_at..len_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(decode::<Command>(&bytes).is_err());
+    }
+
+    #[test]
+    fn strings_above_the_limit_are_refused() {
+        let mut c = command(2);
+        c.header.frame_id = "x".repeat(limits::MAX_STRING_BYTES);
+        assert_eq!(decode::<Command>(&encode(&c)).expect("at the limit"), c);
+        c.header.frame_id.push('x');
+        assert!(decode::<Command>(&encode(&c)).is_err());
+        let d = Decision {
+            reason: "r".repeat(limits::MAX_STRING_BYTES + 1),
+            ..Decision::default()
+        };
+        assert!(decode::<Decision>(&encode(&d)).is_err());
+    }
+
+    #[test]
+    fn a_policy_model_has_its_own_larger_limit() {
+        let p = PolicyUpdate {
+            model_version: 3,
+            format: PolicyUpdate::FORMAT_SAFETENSORS_V1.into(),
+            model: vec![7; 4 * limits::MAX_SEQUENCE_LEN],
+            ..PolicyUpdate::default()
+        };
+        assert_eq!(
+            decode::<PolicyUpdate>(&encode(&p)).expect("1/4 MiB model"),
+            p
+        );
+        let big = PolicyUpdate {
+            model: vec![7; limits::MAX_MODEL_BYTES + 1],
+            ..p
+        };
+        assert!(decode::<PolicyUpdate>(&encode(&big)).is_err());
     }
 }
