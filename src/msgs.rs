@@ -9,6 +9,124 @@
 
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
+/// Size limits of decoded messages (docs/ARCHITECTURE.md, "Message size limits"). Far above
+/// what a robot sends (the Reacher: 10 observations, 2 actions; a humanoid: a few hundred), far
+/// below what hurts the node: a sequence or string above its limit fails to decode (the node
+/// counts a malformed message) after at most `limit` elements were read, however long the
+/// sequence says it is.
+pub mod limits {
+    /// Elements of any sequence (`float64[]` data, `string[]`, `KeyValue[]`, ...) but
+    /// `PolicyUpdate.model`: 65 536 float64 are 512 KiB.
+    pub const MAX_SEQUENCE_LEN: usize = 65_536;
+    /// Bytes of any string.
+    pub const MAX_STRING_BYTES: usize = 65_536;
+    /// Bytes of `PolicyUpdate.model` (a serialised novice + predictor; the Reacher's are
+    /// tens of KiB, a 256-point sparse GP about 1 MiB).
+    pub const MAX_MODEL_BYTES: usize = 16 << 20;
+    /// The largest DDS sample a node reassembles when it subscribes to no PolicyUpdate:
+    /// a message of one full-length float64 sequence (512 KiB) plus headroom.
+    pub const MAX_SAMPLE_BYTES: usize = 1 << 20;
+    /// The largest DDS sample for a node that subscribes to `novice/policy`: the largest
+    /// model plus its two strings (frame_id, format) at their limit.
+    pub const MAX_POLICY_SAMPLE_BYTES: usize = MAX_MODEL_BYTES + (256 << 10);
+
+    // Each DDS limit fits the largest message it must let through (checked at compile time).
+    const _: () = assert!(MAX_POLICY_SAMPLE_BYTES > MAX_MODEL_BYTES + 2 * MAX_STRING_BYTES);
+    const _: () = assert!(MAX_SAMPLE_BYTES > 8 * MAX_SEQUENCE_LEN + 2 * MAX_STRING_BYTES);
+}
+
+/// serde `deserialize_with` helpers that enforce [`limits`] while decoding, before the
+/// oversized part is allocated. cdr-encoding's `SeqAccess` gives no size hint, so a sequence is
+/// refused when its `limit + 1`-th element arrives (at most `limit` were kept); a string is
+/// refused from its length, before it is copied.
+mod bounded {
+    use std::{fmt, marker::PhantomData};
+
+    use serde::de::{Deserialize, Deserializer, Error, SeqAccess, Visitor};
+
+    use super::limits::{MAX_MODEL_BYTES, MAX_SEQUENCE_LEN, MAX_STRING_BYTES};
+
+    struct SeqVisitor<T>(usize, PhantomData<T>);
+
+    impl<'de, T: Deserialize<'de>> Visitor<'de> for SeqVisitor<T> {
+        type Value = Vec<T>;
+
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            write!(f, "a sequence of at most {} elements", self.0)
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<T>, A::Error> {
+            let limit = self.0;
+            if let Some(n) = seq.size_hint() {
+                if n > limit {
+                    return Err(A::Error::invalid_length(n, &self));
+                }
+            }
+            // Grows as elements arrive: a sequence's announced length allocates nothing.
+            let mut out = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(limit));
+            while let Some(x) = seq.next_element()? {
+                if out.len() == limit {
+                    return Err(A::Error::invalid_length(limit + 1, &self));
+                }
+                out.push(x);
+            }
+            Ok(out)
+        }
+    }
+
+    fn seq_at_most<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
+        d: D,
+        limit: usize,
+    ) -> Result<Vec<T>, D::Error> {
+        d.deserialize_seq(SeqVisitor(limit, PhantomData))
+    }
+
+    /// A sequence of at most [`MAX_SEQUENCE_LEN`] elements.
+    pub fn vec<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Vec<T>, D::Error> {
+        seq_at_most(d, MAX_SEQUENCE_LEN)
+    }
+
+    /// `PolicyUpdate.model`: at most [`MAX_MODEL_BYTES`].
+    pub fn model_bytes<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<u8>, D::Error> {
+        seq_at_most(d, MAX_MODEL_BYTES)
+    }
+
+    struct StringVisitor;
+
+    impl StringVisitor {
+        fn check<E: Error>(&self, len: usize) -> Result<(), E> {
+            if len > MAX_STRING_BYTES {
+                Err(E::invalid_length(len, self))
+            } else {
+                Ok(())
+            }
+        }
+    }
+
+    impl<'de> Visitor<'de> for StringVisitor {
+        type Value = String;
+
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            write!(f, "a string of at most {MAX_STRING_BYTES} bytes")
+        }
+
+        fn visit_str<E: Error>(self, v: &str) -> Result<String, E> {
+            self.check(v.len())?;
+            Ok(v.to_owned())
+        }
+
+        fn visit_string<E: Error>(self, v: String) -> Result<String, E> {
+            self.check(v.len())?;
+            Ok(v)
+        }
+    }
+
+    /// A string of at most [`MAX_STRING_BYTES`].
+    pub fn string<'de, D: Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+        d.deserialize_string(StringVisitor)
+    }
+}
+
 /// A ROS 2 message type: its name, its `.msg` definition and its fields.
 pub trait RosMessage: Serialize + DeserializeOwned + Default + Clone + Send + 'static {
     /// Interface package, e.g. `bagger_msgs`.
@@ -62,6 +180,7 @@ impl Time {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Header {
     pub stamp: Time,
+    #[serde(deserialize_with = "bounded::string")]
     pub frame_id: String,
 }
 
@@ -117,6 +236,7 @@ pub struct Observation {
     pub header: Header,
     pub episode: u32,
     pub step: u32,
+    #[serde(deserialize_with = "bounded::vec")]
     pub data: Vec<f64>,
 }
 bagger_msg!(
@@ -137,6 +257,7 @@ pub struct Command {
     pub episode: u32,
     pub step: u32,
     pub model_version: u64,
+    #[serde(deserialize_with = "bounded::vec")]
     pub data: Vec<f64>,
 }
 bagger_msg!(
@@ -203,6 +324,7 @@ pub struct Decision {
     pub sigma: f64,
     pub ucb: f64,
     pub tau: f64,
+    #[serde(deserialize_with = "bounded::string")]
     pub reason: String,
     pub query: bool,
     pub model_version: u64,
@@ -265,7 +387,9 @@ pub struct ArbiterStatus {
     pub dataset_size: u64,
     pub queries_total: u64,
     pub last_retrain_s: f64,
+    #[serde(deserialize_with = "bounded::string")]
     pub gate: String,
+    #[serde(deserialize_with = "bounded::string")]
     pub predictor: String,
     pub recording_ok: bool,
     pub labels_unrecorded: u64,
@@ -294,7 +418,9 @@ bagger_msg!(
 pub struct PolicyUpdate {
     pub header: Header,
     pub model_version: u64,
+    #[serde(deserialize_with = "bounded::string")]
     pub format: String,
+    #[serde(deserialize_with = "bounded::model_bytes")]
     pub model: Vec<u8>,
 }
 impl PolicyUpdate {
@@ -318,8 +444,11 @@ pub struct QueriedSample {
     pub episode: u32,
     pub step: u32,
     pub model_version: u64,
+    #[serde(deserialize_with = "bounded::vec")]
     pub observation: Vec<f64>,
+    #[serde(deserialize_with = "bounded::vec")]
     pub expert_action: Vec<f64>,
+    #[serde(deserialize_with = "bounded::vec")]
     pub novice_action: Vec<f64>,
     pub mu: f64,
     pub sigma: f64,
@@ -355,6 +484,7 @@ uint32 data_offset
 /// std_msgs/MultiArrayDimension.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct MultiArrayDimension {
+    #[serde(deserialize_with = "bounded::string")]
     pub label: String,
     pub size: u32,
     pub stride: u32,
@@ -363,6 +493,7 @@ pub struct MultiArrayDimension {
 /// std_msgs/MultiArrayLayout.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct MultiArrayLayout {
+    #[serde(deserialize_with = "bounded::vec")]
     pub dim: Vec<MultiArrayDimension>,
     pub data_offset: u32,
 }
@@ -371,6 +502,7 @@ pub struct MultiArrayLayout {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Float64MultiArray {
     pub layout: MultiArrayLayout,
+    #[serde(deserialize_with = "bounded::vec")]
     pub data: Vec<f64>,
 }
 impl RosMessage for Float64MultiArray {
@@ -392,9 +524,13 @@ float64[]         data
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct JointState {
     pub header: Header,
+    #[serde(deserialize_with = "bounded::vec")]
     pub name: Vec<String>,
+    #[serde(deserialize_with = "bounded::vec")]
     pub position: Vec<f64>,
+    #[serde(deserialize_with = "bounded::vec")]
     pub velocity: Vec<f64>,
+    #[serde(deserialize_with = "bounded::vec")]
     pub effort: Vec<f64>,
 }
 impl RosMessage for JointState {
@@ -436,7 +572,9 @@ KeyValue[] values
 /// diagnostic_msgs/KeyValue.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct KeyValue {
+    #[serde(deserialize_with = "bounded::string")]
     pub key: String,
+    #[serde(deserialize_with = "bounded::string")]
     pub value: String,
 }
 
@@ -444,9 +582,13 @@ pub struct KeyValue {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct DiagnosticStatus {
     pub level: u8,
+    #[serde(deserialize_with = "bounded::string")]
     pub name: String,
+    #[serde(deserialize_with = "bounded::string")]
     pub message: String,
+    #[serde(deserialize_with = "bounded::string")]
     pub hardware_id: String,
+    #[serde(deserialize_with = "bounded::vec")]
     pub values: Vec<KeyValue>,
 }
 impl DiagnosticStatus {
@@ -460,6 +602,7 @@ impl DiagnosticStatus {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct DiagnosticArray {
     pub header: Header,
+    #[serde(deserialize_with = "bounded::vec")]
     pub status: Vec<DiagnosticStatus>,
 }
 impl RosMessage for DiagnosticArray {
@@ -672,5 +815,88 @@ mod tests {
         let (back, _) =
             cdr_encoding::from_bytes::<Decision, byteorder::LittleEndian>(&bytes).expect("decode");
         assert_eq!(back, d);
+    }
+    fn encode<M: RosMessage>(m: &M) -> Vec<u8> {
+        cdr_encoding::to_vec::<_, byteorder::LittleEndian>(m).expect("encode")
+    }
+
+    fn decode<M: RosMessage>(bytes: &[u8]) -> Result<M, cdr_encoding::Error> {
+        cdr_encoding::from_bytes::<M, byteorder::LittleEndian>(bytes).map(|(m, _)| m)
+    }
+
+    fn command(len: usize) -> Command {
+        Command {
+            episode: 1,
+            step: 2,
+            data: vec![0.25; len],
+            ..Command::default()
+        }
+    }
+
+    #[test]
+    fn sequences_up_to_the_limit_decode_and_longer_ones_are_refused() {
+        let ok = command(limits::MAX_SEQUENCE_LEN);
+        assert_eq!(decode::<Command>(&encode(&ok)).expect("at the limit"), ok);
+        let err = decode::<Command>(&encode(&command(limits::MAX_SEQUENCE_LEN + 1)))
+            .expect_err("one element above the limit");
+        assert!(err.to_string().contains("at most 65536"), "{err}");
+        // Every other sequence field too.
+        let q = QueriedSample {
+            expert_action: vec![0.0; limits::MAX_SEQUENCE_LEN + 1],
+            ..QueriedSample::default()
+        };
+        assert!(decode::<QueriedSample>(&encode(&q)).is_err());
+        let j = JointState {
+            name: vec![String::new(); limits::MAX_SEQUENCE_LEN + 1],
+            ..JointState::default()
+        };
+        assert!(decode::<JointState>(&encode(&j)).is_err());
+    }
+
+    #[test]
+    fn an_announced_length_allocates_nothing() {
+        // A Command whose data announces u32::MAX elements (34 GB) and carries two: refused
+        // (a decoder that preallocated the announced length would abort here).
+        let mut bytes = encode(&command(2));
+        let len_at = bytes
+            .windows(4)
+            .rposition(|w| w == 2u32.to_le_bytes())
+            .expect("the data length");
+        assert_eq!(&bytes[len_at..len_at + 4], &2u32.to_le_bytes());
+        bytes[len_at..len_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(decode::<Command>(&bytes).is_err());
+    }
+
+    #[test]
+    fn strings_above_the_limit_are_refused() {
+        let mut c = command(2);
+        c.header.frame_id = "x".repeat(limits::MAX_STRING_BYTES);
+        assert_eq!(decode::<Command>(&encode(&c)).expect("at the limit"), c);
+        c.header.frame_id.push('x');
+        assert!(decode::<Command>(&encode(&c)).is_err());
+        let d = Decision {
+            reason: "r".repeat(limits::MAX_STRING_BYTES + 1),
+            ..Decision::default()
+        };
+        assert!(decode::<Decision>(&encode(&d)).is_err());
+    }
+
+    #[test]
+    fn a_policy_model_has_its_own_larger_limit() {
+        let p = PolicyUpdate {
+            model_version: 3,
+            format: PolicyUpdate::FORMAT_SAFETENSORS_V1.into(),
+            model: vec![7; 4 * limits::MAX_SEQUENCE_LEN],
+            ..PolicyUpdate::default()
+        };
+        assert_eq!(
+            decode::<PolicyUpdate>(&encode(&p)).expect("1/4 MiB model"),
+            p
+        );
+        let big = PolicyUpdate {
+            model: vec![7; limits::MAX_MODEL_BYTES + 1],
+            ..p
+        };
+        assert!(decode::<PolicyUpdate>(&encode(&big)).is_err());
     }
 }
