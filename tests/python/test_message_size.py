@@ -99,7 +99,7 @@ def test_an_80_mb_command_neither_floods_the_log_nor_the_memory(isolated_dds, ro
         sim.spin_until(lambda: (malformed(sim) or 0) >= 1, 5.0)
 
         text = arb.text()
-        error_lines = [l for l in text.splitlines() if " ERROR " in l]
+        error_lines = [line for line in text.splitlines() if " ERROR " in line]
         figures = {
             "binary": os.environ.get("BAGGER_BIN", "debug"),
             "elements": HUGE_ELEMENTS,
@@ -112,7 +112,7 @@ def test_an_80_mb_command_neither_floods_the_log_nor_the_memory(isolated_dds, ro
             "malformed_messages": malformed(sim),
             "log_lines": len(text.splitlines()),
             "dropped_sample_warnings": text.count("Dropping sample"),
-            "size_log_lines": [l for l in text.splitlines() if "size" in l.lower()][:5],
+            "size_log_lines": [line for line in text.splitlines() if "size" in line.lower()][:5],
         }
         print(json.dumps(figures, indent=1))
         if os.environ.get("BAGGER_SIZE_REPORT"):
