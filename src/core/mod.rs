@@ -2,7 +2,10 @@
 //!
 //! - [`rng`]: seeded randomness; [`rng::step_key`] keys every per-step random draw.
 //! - [`dataset`]: the aggregated data set D (append-only).
-//! - [`nn`]: the MLP (ReLU, dropout, Adam, L2, early stopping, standardisation).
+//! - [`nn`]: the MLP (ReLU, dropout, L2, minibatch training with early stopping).
+//! - [`standardize`]: per-feature standardisation, stored with the models.
+//! - [`adam`]: the Adam optimiser the networks train with.
+//! - [`optim`]: a box-constrained L-BFGS (the GP hyperparameter search).
 //! - [`policy`]: the novice.
 //! - [`predictor`]: error predictors psi (MC dropout, exact / sparse GP, ensemble).
 //! - [`novelty`]: the novelty prior (a state far from D is unsafe), optional.
@@ -12,6 +15,7 @@
 //! - [`linalg`]: blocked Cholesky, triangular solves and inverses for the GPs.
 //! - [`model`]: versioned models and their safetensors files.
 
+pub mod adam;
 pub mod dataset;
 pub mod gate;
 pub mod learner;
@@ -19,10 +23,12 @@ pub mod linalg;
 pub mod model;
 pub mod nn;
 pub mod novelty;
+pub mod optim;
 pub mod policy;
 pub mod predictor;
 pub mod rng;
 pub mod safety;
+pub mod standardize;
 pub mod tensors;
 
 pub use dataset::{DataError, Dataset};

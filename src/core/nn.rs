@@ -1,6 +1,11 @@
 //! A small multilayer perceptron on nalgebra: ReLU hidden layers, linear output, inverted
-//! dropout after every hidden layer, Adam, L2 weight decay, minibatches, a validation split with
+//! dropout after every hidden layer, L2 weight decay, minibatches, a validation split with
 //! early stopping, and input / output standardisation stored with the weights.
+//!
+//! [`Mlp::fit`] in steps: check the data, split off the validation samples, fit the
+//! standardisers, then epochs of minibatch steps (dropout masks, forward, backward, one
+//! [`Adam`] step) with early stopping on the validation loss. The standardiser is
+//! [`Standardizer`] (in [`crate::core::standardize`]), the optimiser [`crate::core::adam`].
 //!
 //! Layout: a batch is a matrix with one sample per column (`features x batch`), weights are
 //! `out x in`. Training is single-threaded and seeded, so it is bit-for-bit reproducible.
@@ -8,7 +13,9 @@
 use nalgebra::{DMatrix, DVector, Dyn, MatrixView};
 use serde::{Deserialize, Serialize};
 
+use super::adam::Adam;
 use super::rng::{self, CoreRng};
+pub use super::standardize::Standardizer;
 
 /// Errors of network construction and training.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -113,6 +120,13 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// The epoch budget and the patience for `batches` minibatches per epoch, both stretched
+    /// by the same factor so that training takes at least `min_steps` steps.
+    fn epoch_budget(&self, batches: usize) -> (usize, usize) {
+        let stretch = self.min_steps.div_ceil(batches.max(1) * self.epochs).max(1);
+        (self.epochs * stretch, self.patience * stretch)
+    }
+
     pub fn check(&self) -> Result<(), NnError> {
         if self.epochs == 0 || self.batch_size == 0 {
             return Err(NnError::Config(
@@ -151,92 +165,22 @@ pub struct FitReport {
     pub val_indices: Vec<usize>,
 }
 
-/// Per-feature affine standardisation `(x - mean) / scale`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Standardizer {
-    pub mean: Vec<f64>,
-    pub scale: Vec<f64>,
-}
-
-impl Standardizer {
-    pub fn identity(dim: usize) -> Self {
-        Standardizer {
-            mean: vec![0.0; dim],
-            scale: vec![1.0; dim],
-        }
+/// A stored standardiser fits a `dim`-wide layer and has finite values, positive scales.
+fn check_norm(norm: &Standardizer, dim: usize) -> Result<(), NnError> {
+    if norm.mean.len() != dim || norm.scale.len() != dim {
+        return Err(NnError::Shape(format!(
+            "standardiser of dim {} for {dim}",
+            norm.mean.len()
+        )));
     }
-
-    /// Mean and (population) std of each row of `x` (features x samples); a std below 1e-12
-    /// becomes 1.
-    pub fn fit(x: &DMatrix<f64>) -> Self {
-        let n = x.ncols().max(1) as f64;
-        let mut mean = vec![0.0; x.nrows()];
-        let mut scale = vec![0.0; x.nrows()];
-        for c in x.column_iter() {
-            for (m, v) in mean.iter_mut().zip(c.iter()) {
-                *m += v;
-            }
-        }
-        mean.iter_mut().for_each(|m| *m /= n);
-        for c in x.column_iter() {
-            for ((s, v), m) in scale.iter_mut().zip(c.iter()).zip(&mean) {
-                *s += (v - m) * (v - m);
-            }
-        }
-        for s in scale.iter_mut() {
-            *s = (*s / n).sqrt();
-            if s.is_nan() || *s <= 1e-12 {
-                *s = 1.0;
-            }
-        }
-        Standardizer { mean, scale }
+    if !norm.mean.iter().chain(&norm.scale).all(|v| v.is_finite())
+        || norm.scale.iter().any(|s| *s <= 0.0)
+    {
+        return Err(NnError::Spec(
+            "standardiser has non-finite or non-positive values".into(),
+        ));
     }
-
-    pub fn dim(&self) -> usize {
-        self.mean.len()
-    }
-
-    #[inline]
-    pub fn apply(&self, x: &[f64], out: &mut [f64]) {
-        for i in 0..self.mean.len() {
-            out[i] = (x[i] - self.mean[i]) / self.scale[i];
-        }
-    }
-
-    #[inline]
-    pub fn invert(&self, z: &[f64], out: &mut [f64]) {
-        for i in 0..self.mean.len() {
-            out[i] = z[i] * self.scale[i] + self.mean[i];
-        }
-    }
-
-    /// Standardises every column of `x`.
-    pub fn apply_matrix(&self, x: &DMatrix<f64>) -> DMatrix<f64> {
-        let mut out = x.clone();
-        for mut c in out.column_iter_mut() {
-            for i in 0..self.mean.len() {
-                c[i] = (c[i] - self.mean[i]) / self.scale[i];
-            }
-        }
-        out
-    }
-
-    fn check(&self, dim: usize) -> Result<(), NnError> {
-        if self.mean.len() != dim || self.scale.len() != dim {
-            return Err(NnError::Shape(format!(
-                "standardiser of dim {} for {dim}",
-                self.mean.len()
-            )));
-        }
-        if !self.mean.iter().chain(&self.scale).all(|v| v.is_finite())
-            || self.scale.iter().any(|s| *s <= 0.0)
-        {
-            return Err(NnError::Spec(
-                "standardiser has non-finite or non-positive values".into(),
-            ));
-        }
-        Ok(())
-    }
+    Ok(())
 }
 
 /// Gradients of the loss with respect to each layer's weights and biases.
@@ -295,28 +239,6 @@ impl Workspace {
                 .map(|i| DMatrix::zeros(widths[i + 1], batch))
                 .collect(),
         }
-    }
-}
-
-struct Adam {
-    t: i32,
-    mw: Vec<DMatrix<f64>>,
-    vw: Vec<DMatrix<f64>>,
-    mb: Vec<DVector<f64>>,
-    vb: Vec<DVector<f64>>,
-}
-
-const BETA1: f64 = 0.9;
-const BETA2: f64 = 0.999;
-const ADAM_EPS: f64 = 1e-8;
-
-fn adam_update(p: &mut [f64], g: &[f64], m: &mut [f64], v: &mut [f64], lr: f64, c1: f64, c2: f64) {
-    for i in 0..p.len() {
-        m[i] = BETA1 * m[i] + (1.0 - BETA1) * g[i];
-        v[i] = BETA2 * v[i] + (1.0 - BETA2) * g[i] * g[i];
-        let mhat = m[i] / c1;
-        let vhat = v[i] / c2;
-        p[i] -= lr * mhat / (vhat.sqrt() + ADAM_EPS);
     }
 }
 
@@ -384,8 +306,8 @@ impl Mlp {
                 return Err(NnError::NonFinite);
             }
         }
-        x_norm.check(spec.input)?;
-        y_norm.check(spec.output)?;
+        check_norm(&x_norm, spec.input)?;
+        check_norm(&y_norm, spec.output)?;
         Ok(Mlp {
             spec,
             loss,
@@ -652,6 +574,64 @@ impl Mlp {
         seed: u64,
     ) -> Result<FitReport, NnError> {
         cfg.check()?;
+        self.check_fit_data(x, y)?;
+        let mut r: CoreRng = rng::rng_from_key(rng::derive(seed, 0xF17));
+        let (val_idx, mut train_idx) = split_validation(&mut r, x.ncols(), cfg.val_fraction);
+        let (xs, ys) = self.fit_standardizers(x, y, &train_idx);
+        let (xval, yval) = (
+            xs.select_columns(val_idx.iter()),
+            ys.select_columns(val_idx.iter()),
+        );
+        let mut trainer = Trainer::new(self, cfg.batch_size.min(train_idx.len()));
+        let (max_epochs, patience) = cfg.epoch_budget(train_idx.len().div_ceil(trainer.batch));
+        let mut best = Best {
+            loss: f64::INFINITY,
+            epoch: 0,
+            weights: self.weights.clone(),
+            biases: self.biases.clone(),
+        };
+        let mut epochs_run = 0;
+        let mut train_loss = f64::NAN;
+        for epoch in 0..max_epochs {
+            epochs_run = epoch + 1;
+            rng::shuffle(&mut r, &mut train_idx);
+            train_loss = self.train_epoch(&mut trainer, (&xs, &ys), &train_idx, cfg, &mut r)?;
+            if val_idx.is_empty() {
+                continue;
+            }
+            let vl = self.data_loss(&self.predict_std(&xval), &yval, None);
+            if !vl.is_finite() {
+                return Err(NnError::Diverged);
+            }
+            if vl < best.loss {
+                best = Best {
+                    loss: vl,
+                    epoch,
+                    weights: self.weights.clone(),
+                    biases: self.biases.clone(),
+                };
+            } else if patience > 0 && epoch - best.epoch >= patience {
+                break;
+            }
+        }
+        let (val_loss, best_epoch) = if val_idx.is_empty() {
+            (f64::NAN, epochs_run.saturating_sub(1))
+        } else {
+            self.weights = best.weights;
+            self.biases = best.biases;
+            (best.loss, best.epoch)
+        };
+        Ok(FitReport {
+            epochs_run,
+            best_epoch,
+            train_loss,
+            val_loss,
+            val_indices: val_idx,
+        })
+    }
+
+    /// `x` and `y` are non-empty, shaped for this network and finite.
+    fn check_fit_data(&self, x: &DMatrix<f64>, y: &DMatrix<f64>) -> Result<(), NnError> {
         let n = x.ncols();
         if n == 0 {
             return Err(NnError::Empty);
@@ -667,15 +647,17 @@ impl Mlp {
         if !x.iter().chain(y.iter()).all(|v| v.is_finite()) {
             return Err(NnError::NonFinite);
         }
-        let mut r: CoreRng = rng::rng_from_key(rng::derive(seed, 0xF17));
-        let mut order: Vec<usize> = (0..n).collect();
-        rng::shuffle(&mut r, &mut order);
-        let n_val = (n as f64 * cfg.val_fraction).floor() as usize;
-        let n_val = if n - n_val < 1 { 0 } else { n_val };
-        let (val_idx, train_idx) = order.split_at(n_val);
-        let mut train_idx = train_idx.to_vec();
-        let val_idx = val_idx.to_vec();
+        Ok(())
+    }
 
+    /// Fits the input (and, for MSE, output) standardisers on the training columns; returns
+    /// all of `x` and `y` in standardised units.
+    fn fit_standardizers(
+        &mut self,
+        x: &DMatrix<f64>,
+        y: &DMatrix<f64>,
+        train_idx: &[usize],
+    ) -> (DMatrix<f64>, DMatrix<f64>) {
         let xtr = x.select_columns(train_idx.iter());
         self.x_norm = Standardizer::fit(&xtr);
         self.y_norm = match self.loss {
@@ -687,153 +669,182 @@ impl Mlp {
             Loss::Mse => self.y_norm.apply_matrix(y),
             Loss::Logistic => y.clone(),
         };
-        let (xval, yval) = (
-            xs.select_columns(val_idx.iter()),
-            ys.select_columns(val_idx.iter()),
-        );
+        (xs, ys)
+    }
 
-        let widths = self.spec.widths();
-        let bs = cfg.batch_size.min(train_idx.len());
-        let mut ws_full = Workspace::new(&widths, bs);
-        let mut ws_tail: Option<Workspace> = None;
-        let mut g = self.zero_grads();
-        let mut adam = Adam {
-            t: 0,
-            mw: g.weights.clone(),
-            vw: g.weights.clone(),
-            mb: g.biases.clone(),
-            vb: g.biases.clone(),
-        };
-        let keep = 1.0 - self.spec.dropout;
-        let use_masks = self.spec.dropout > 0.0;
-        let keep_thr = (keep * 4_294_967_296.0) as u64;
+    /// One pass over `train_idx` (already shuffled) in minibatches; the mean data loss.
+    fn train_epoch(
+        &mut self,
+        t: &mut Trainer,
+        (xs, ys): (&DMatrix<f64>, &DMatrix<f64>),
+        train_idx: &[usize],
+        cfg: &TrainConfig,
+        r: &mut CoreRng,
+    ) -> Result<f64, NnError> {
+        let mut sum_loss = 0.0;
+        for chunk in train_idx.chunks(t.batch) {
+            let l = self.train_step(t, (xs, ys), chunk, cfg, r)?;
+            sum_loss += l * chunk.len() as f64;
+        }
+        Ok(sum_loss / train_idx.len() as f64)
+    }
+
+    /// Forward, backward and one Adam step on the columns `chunk`; the batch's data loss.
+    fn train_step(
+        &mut self,
+        t: &mut Trainer,
+        (xs, ys): (&DMatrix<f64>, &DMatrix<f64>),
+        chunk: &[usize],
+        cfg: &TrainConfig,
+        r: &mut CoreRng,
+    ) -> Result<f64, NnError> {
+        let b = t.batches.get(chunk.len());
+        for (j, &i) in chunk.iter().enumerate() {
+            b.x.set_column(j, &xs.column(i));
+            b.y.set_column(j, &ys.column(i));
+        }
+        let use_masks = t.dropout.is_some();
+        if let Some(d) = &t.dropout {
+            d.draw(&mut b.ws.mask, r);
+        }
+        self.forward_ws(&b.x, &mut b.ws, use_masks);
         let last = self.weights.len() - 1;
-        let mut best = (
-            f64::INFINITY,
-            0usize,
-            self.weights.clone(),
-            self.biases.clone(),
+        let l = self.data_loss(&b.ws.z[last], &b.y, Some(&mut b.ws.delta[last]));
+        if !l.is_finite() {
+            return Err(NnError::Diverged);
+        }
+        self.backward_ws(&mut b.ws, use_masks, cfg.l2, &mut t.grads);
+        t.adam.step(
+            &mut self.weights,
+            &mut self.biases,
+            &t.grads.weights,
+            &t.grads.biases,
+            cfg.learning_rate,
         );
-        let mut epochs_run = 0;
-        let mut train_loss = f64::NAN;
-        let mut xb_full = DMatrix::zeros(self.spec.input, bs);
-        let mut yb_full = DMatrix::zeros(self.spec.output, bs);
-        let batches = train_idx.len().div_ceil(bs);
-        let stretch = cfg.min_steps.div_ceil(batches.max(1) * cfg.epochs).max(1);
-        let (max_epochs, patience) = (cfg.epochs * stretch, cfg.patience * stretch);
-        for epoch in 0..max_epochs {
-            epochs_run = epoch + 1;
-            rng::shuffle(&mut r, &mut train_idx);
-            let mut sum_loss = 0.0;
-            for chunk in train_idx.chunks(bs) {
-                let b = chunk.len();
-                let ws = if b == bs {
-                    &mut ws_full
-                } else {
-                    ws_tail = match ws_tail.take() {
-                        Some(w) if w.batch == b => Some(w),
-                        _ => Some(Workspace::new(&widths, b)),
-                    };
-                    ws_tail.as_mut().ok_or(NnError::Empty)?
-                };
-                let (xb, yb) = if b == bs {
-                    (&mut xb_full, &mut yb_full)
-                } else {
-                    // rare: the tail batch allocates its own buffers
-                    xb_full = DMatrix::zeros(self.spec.input, b);
-                    yb_full = DMatrix::zeros(self.spec.output, b);
-                    (&mut xb_full, &mut yb_full)
-                };
-                for (j, &i) in chunk.iter().enumerate() {
-                    xb.set_column(j, &xs.column(i));
-                    yb.set_column(j, &ys.column(i));
-                }
-                if use_masks {
-                    for m in ws.mask.iter_mut() {
-                        let s = m.as_mut_slice();
-                        let mut k = 0;
-                        while k < s.len() {
-                            let bits = rng::bits(&mut r);
-                            s[k] = if (bits & 0xFFFF_FFFF) < keep_thr {
-                                1.0 / keep
-                            } else {
-                                0.0
-                            };
-                            if k + 1 < s.len() {
-                                s[k + 1] = if (bits >> 32) < keep_thr {
-                                    1.0 / keep
-                                } else {
-                                    0.0
-                                };
-                            }
-                            k += 2;
-                        }
-                    }
-                }
-                self.forward_ws(xb, ws, use_masks);
-                let (zs, ds) = (&ws.z[last], &mut ws.delta[last]);
-                let l = self.data_loss(zs, yb, Some(ds));
-                if !l.is_finite() {
-                    return Err(NnError::Diverged);
-                }
-                sum_loss += l * b as f64;
-                self.backward_ws(ws, use_masks, cfg.l2, &mut g);
-                adam.t += 1;
-                let c1 = 1.0 - BETA1.powi(adam.t);
-                let c2 = 1.0 - BETA2.powi(adam.t);
-                for li in 0..=last {
-                    adam_update(
-                        self.weights[li].as_mut_slice(),
-                        g.weights[li].as_slice(),
-                        adam.mw[li].as_mut_slice(),
-                        adam.vw[li].as_mut_slice(),
-                        cfg.learning_rate,
-                        c1,
-                        c2,
-                    );
-                    adam_update(
-                        self.biases[li].as_mut_slice(),
-                        g.biases[li].as_slice(),
-                        adam.mb[li].as_mut_slice(),
-                        adam.vb[li].as_mut_slice(),
-                        cfg.learning_rate,
-                        c1,
-                        c2,
-                    );
-                }
-                if b != bs {
-                    xb_full = DMatrix::zeros(self.spec.input, bs);
-                    yb_full = DMatrix::zeros(self.spec.output, bs);
-                }
+        Ok(l)
+    }
+}
+
+/// The first `floor(n * val_fraction)` of a seeded permutation of `0..n` validate (none if
+/// that leaves no training sample), the rest train: `(validation, training)` indices.
+fn split_validation(r: &mut CoreRng, n: usize, val_fraction: f64) -> (Vec<usize>, Vec<usize>) {
+    let mut order: Vec<usize> = (0..n).collect();
+    rng::shuffle(r, &mut order);
+    let n_val = (n as f64 * val_fraction).floor() as usize;
+    let n_val = if n - n_val < 1 { 0 } else { n_val };
+    let (val_idx, train_idx) = order.split_at(n_val);
+    (val_idx.to_vec(), train_idx.to_vec())
+}
+
+/// The best validation epoch so far and its parameters.
+struct Best {
+    loss: f64,
+    epoch: usize,
+    weights: Vec<DMatrix<f64>>,
+    biases: Vec<DVector<f64>>,
+}
+
+/// Inverted dropout during training: a unit is kept with probability `keep` and then scaled
+/// by `1 / keep`.
+struct Dropout {
+    keep: f64,
+    /// `keep` as a threshold on 32 random bits.
+    threshold: u64,
+}
+
+impl Dropout {
+    fn new(p: f64) -> Option<Self> {
+        let keep = 1.0 - p;
+        (p > 0.0).then(|| Dropout {
+            keep,
+            threshold: (keep * 4_294_967_296.0) as u64,
+        })
+    }
+
+    /// Fills every mask with 0 or `1 / keep`, two entries from each 64 random bits.
+    fn draw(&self, masks: &mut [DMatrix<f64>], r: &mut CoreRng) {
+        let kept = |bits: u64| {
+            if bits < self.threshold {
+                1.0 / self.keep
+            } else {
+                0.0
             }
-            train_loss = sum_loss / train_idx.len() as f64;
-            if val_idx.is_empty() {
-                continue;
-            }
-            let vl = self.data_loss(&self.predict_std(&xval), &yval, None);
-            if !vl.is_finite() {
-                return Err(NnError::Diverged);
-            }
-            if vl < best.0 {
-                best = (vl, epoch, self.weights.clone(), self.biases.clone());
-            } else if patience > 0 && epoch - best.1 >= patience {
-                break;
+        };
+        for m in masks.iter_mut() {
+            let s = m.as_mut_slice();
+            let mut k = 0;
+            while k < s.len() {
+                let bits = rng::bits(r);
+                s[k] = kept(bits & 0xFFFF_FFFF);
+                if k + 1 < s.len() {
+                    s[k + 1] = kept(bits >> 32);
+                }
+                k += 2;
             }
         }
-        let (val_loss, best_epoch) = if val_idx.is_empty() {
-            (f64::NAN, epochs_run.saturating_sub(1))
-        } else {
-            self.weights = best.2;
-            self.biases = best.3;
-            (best.0, best.1)
-        };
-        Ok(FitReport {
-            epochs_run,
-            best_epoch,
-            train_loss,
-            val_loss,
-            val_indices: val_idx,
-        })
+    }
+}
+
+/// A minibatch's inputs, targets and workspace (standardised units).
+struct Batch {
+    x: DMatrix<f64>,
+    y: DMatrix<f64>,
+    ws: Workspace,
+}
+
+impl Batch {
+    fn new(widths: &[usize], b: usize) -> Self {
+        Batch {
+            x: DMatrix::zeros(widths[0], b),
+            y: DMatrix::zeros(widths[widths.len() - 1], b),
+            ws: Workspace::new(widths, b),
+        }
+    }
+}
+
+/// The full-size batch, and the shorter last one of an epoch when the batch size does not
+/// divide the training set.
+struct Batches {
+    widths: Vec<usize>,
+    full: Batch,
+    tail: Option<Batch>,
+}
+
+impl Batches {
+    fn get(&mut self, b: usize) -> &mut Batch {
+        if b == self.full.ws.batch {
+            return &mut self.full;
+        }
+        if self.tail.as_ref().is_none_or(|t| t.ws.batch != b) {
+            self.tail = Some(Batch::new(&self.widths, b));
+        }
+        self.tail.get_or_insert_with(|| Batch::new(&self.widths, b))
+    }
+}
+
+/// What training keeps between steps besides the network.
+struct Trainer {
+    batch: usize,
+    batches: Batches,
+    grads: Grads,
+    adam: Adam,
+    dropout: Option<Dropout>,
+}
+
+impl Trainer {
+    fn new(net: &Mlp, batch: usize) -> Self {
+        let widths = net.spec.widths();
+        Trainer {
+            batch,
+            batches: Batches {
+                full: Batch::new(&widths, batch),
+                tail: None,
+                widths,
+            },
+            grads: net.zero_grads(),
+            adam: Adam::new(&net.weights, &net.biases),
+            dropout: Dropout::new(net.spec.dropout),
+        }
     }
 }
 
@@ -929,10 +940,8 @@ impl Mlp {
             w.put_matrix(&format!("{prefix}.w{l}"), &self.weights[l]);
             w.put_vec(&format!("{prefix}.b{l}"), self.biases[l].as_slice());
         }
-        w.put_vec(&format!("{prefix}.x_mean"), &self.x_norm.mean);
-        w.put_vec(&format!("{prefix}.x_scale"), &self.x_norm.scale);
-        w.put_vec(&format!("{prefix}.y_mean"), &self.y_norm.mean);
-        w.put_vec(&format!("{prefix}.y_scale"), &self.y_norm.scale);
+        self.x_norm.write(w, &format!("{prefix}.x"));
+        self.y_norm.write(w, &format!("{prefix}.y"));
         MlpMeta {
             spec: self.spec.clone(),
             loss: self.loss,
@@ -956,14 +965,8 @@ impl Mlp {
             weights.push(r.matrix(&format!("{prefix}.w{l}"), widths[l + 1], widths[l])?);
             biases.push(r.dvector(&format!("{prefix}.b{l}"), widths[l + 1])?);
         }
-        let x_norm = Standardizer {
-            mean: r.vec(&format!("{prefix}.x_mean"), meta.spec.input)?,
-            scale: r.vec(&format!("{prefix}.x_scale"), meta.spec.input)?,
-        };
-        let y_norm = Standardizer {
-            mean: r.vec(&format!("{prefix}.y_mean"), meta.spec.output)?,
-            scale: r.vec(&format!("{prefix}.y_scale"), meta.spec.output)?,
-        };
+        let x_norm = Standardizer::read(r, &format!("{prefix}.x"), meta.spec.input)?;
+        let y_norm = Standardizer::read(r, &format!("{prefix}.y"), meta.spec.output)?;
         Mlp::from_parts(
             meta.spec.clone(),
             meta.loss,

@@ -8,7 +8,7 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
 use super::mc_dropout::{calibrate, Calibration};
-use super::{check_xy, meta_from, ErrorEstimate, ErrorPredictor, PredictorError};
+use super::{check_xy, meta_from, meta_to, ErrorEstimate, ErrorPredictor, PredictorError};
 use crate::core::nn::{Loss, Mlp, MlpMeta, MlpSpec, TrainConfig};
 use crate::core::rng;
 use crate::core::tensors::{TensorReader, TensorWriter};
@@ -148,7 +148,7 @@ impl Ensemble {
             &format!("{prefix}.calibration"),
             &[self.noise_var, self.scale],
         );
-        serde_json::to_value(EnsMeta { nets }).unwrap_or(serde_json::Value::Null)
+        meta_to(&EnsMeta { nets })
     }
 
     pub(crate) fn read(

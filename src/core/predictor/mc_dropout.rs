@@ -15,7 +15,7 @@ use std::cell::RefCell;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
-use super::{check_xy, meta_from, ErrorEstimate, ErrorPredictor, PredictorError};
+use super::{check_xy, meta_from, meta_to, ErrorEstimate, ErrorPredictor, PredictorError};
 use crate::core::nn::{Loss, Mlp, MlpMeta, MlpSpec, TrainConfig};
 use crate::core::rng;
 use crate::core::tensors::{TensorReader, TensorWriter};
@@ -454,7 +454,7 @@ impl McDropout {
             net: self.net.write(w, prefix),
             samples: self.samples,
         };
-        serde_json::to_value(meta).unwrap_or(serde_json::Value::Null)
+        meta_to(&meta)
     }
 
     pub(crate) fn read(

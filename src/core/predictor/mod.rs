@@ -226,6 +226,13 @@ pub(crate) fn check_xy(x: &DMatrix<f64>, y: &[f64], min: usize) -> Result<(), Pr
     Ok(())
 }
 
+/// A predictor's metadata as JSON (plain numbers and lists: serialising cannot fail; a
+/// non-finite number becomes null).
+pub(crate) fn meta_to<T: Serialize>(meta: &T) -> serde_json::Value {
+    serde_json::to_value(meta).unwrap_or(serde_json::Value::Null)
+}
+
+/// Parses metadata written by [`meta_to`].
 pub(crate) fn meta_from<T: serde::de::DeserializeOwned>(
     v: serde_json::Value,
 ) -> Result<T, PredictorError> {
