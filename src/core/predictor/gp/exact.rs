@@ -2,33 +2,16 @@
 //! layout.
 
 use nalgebra::{DMatrix, DVector};
-use serde::{Deserialize, Serialize};
 
 use super::hyper::{fit_hyper, lml_and_grad};
 use super::kernel::{cross_kernel_gemm, kernel_column, scale_cols, sym_kernel, RbfHyper};
 use super::{
-    dot, estimate, prepare, scaled_query, GpConfig, GpMeta, LastScalar, Prepared, SCRATCH,
+    checked_prepare, dot, estimate, scaled_query, GpConfig, GpMeta, Last, Prepared, SCRATCH,
 };
 use crate::core::linalg::{self, forward_subst};
-use crate::core::predictor::{check_xy, ErrorEstimate, ErrorPredictor, PredictorError};
+use crate::core::predictor::{ErrorEstimate, ErrorPredictor, PredictorError};
 use crate::core::standardize::Standardizer;
 use crate::core::tensors::{TensorReader, TensorWriter};
-
-/// The exact GP's last stored number: the log marginal likelihood at the fitted
-/// hyperparameters.
-#[derive(Serialize, Deserialize)]
-struct Lml {
-    lml: f64,
-}
-
-impl LastScalar for Lml {
-    fn get(&self) -> f64 {
-        self.lml
-    }
-    fn set(&mut self, v: f64) {
-        self.lml = v;
-    }
-}
 
 /// An exact GP on all its training points.
 #[derive(Debug, Clone, PartialEq)]
@@ -56,11 +39,9 @@ impl ExactGp {
         y: &[f64],
         seed: u64,
     ) -> Result<Self, PredictorError> {
-        cfg.check()?;
-        check_xy(x, y, 2)?;
-        let p = prepare(cfg, x, y);
+        let p = checked_prepare(cfg, x, y, 2)?;
         let hf = fit_hyper(cfg, &p.xs, &p.yn, seed)?;
-        let mut gp = Self::with_hyper_prepared(p, hf.hyper, cfg.alpha)?;
+        let mut gp = Self::from_parts(p, hf.hyper, cfg.alpha)?;
         gp.lml = hf.lml;
         Ok(gp)
     }
@@ -72,28 +53,18 @@ impl ExactGp {
         y: &[f64],
         hyper: RbfHyper,
     ) -> Result<Self, PredictorError> {
-        cfg.check()?;
-        check_xy(x, y, 1)?;
-        Self::with_hyper_prepared(prepare(cfg, x, y), hyper, cfg.alpha)
+        Self::from_parts(checked_prepare(cfg, x, y, 1)?, hyper, cfg.alpha)
     }
 
-    fn with_hyper_prepared(
-        p: Prepared,
-        hyper: RbfHyper,
-        alpha_diag: f64,
-    ) -> Result<Self, PredictorError> {
-        Self::from_parts(p.x_norm, p.xs, p.yn, p.y_mean, p.y_std, hyper, alpha_diag)
-    }
-
-    fn from_parts(
-        x_norm: Standardizer,
-        x_train: DMatrix<f64>,
-        yn: DVector<f64>,
-        y_mean: f64,
-        y_std: f64,
-        hyper: RbfHyper,
-        alpha_diag: f64,
-    ) -> Result<Self, PredictorError> {
+    /// The posterior on prepared data for hyperparameters `hyper`.
+    fn from_parts(p: Prepared, hyper: RbfHyper, alpha_diag: f64) -> Result<Self, PredictorError> {
+        let Prepared {
+            x_norm,
+            xs: x_train,
+            y_mean,
+            y_std,
+            yn,
+        } = p;
         hyper.check(x_train.nrows())?;
         let n = x_train.ncols();
         let xs = scale_cols(&x_train, &hyper.length_scales);
@@ -155,14 +126,13 @@ impl ExactGp {
     pub(crate) fn write(&self, w: &mut TensorWriter, prefix: &str) -> serde_json::Value {
         w.put_matrix(&format!("{prefix}.x_train"), &self.x_train.transpose());
         w.put_vec(&format!("{prefix}.y_train"), self.yn.as_slice());
-        let meta = GpMeta {
-            hyper: self.hyper.clone(),
-            alpha: self.alpha_diag,
-            y_mean: self.y_mean,
-            y_std: self.y_std,
-            last: Lml { lml: self.lml },
-        };
-        meta.write(w, prefix, &self.x_norm)
+        GpMeta::write(
+            w,
+            prefix,
+            (&self.x_norm, &self.hyper),
+            [self.alpha_diag, self.y_mean, self.y_std],
+            Last::Lml(self.lml),
+        )
     }
 
     pub(crate) fn read(
@@ -170,7 +140,7 @@ impl ExactGp {
         prefix: &str,
         meta: serde_json::Value,
     ) -> Result<Self, PredictorError> {
-        let m: GpMeta<Lml> = GpMeta::read(r, prefix, meta)?;
+        let m: GpMeta = GpMeta::read(r, prefix, meta, Last::Lml)?;
         let d = m.hyper.length_scales.len();
         let xt = r
             .matrix_any_rows(&format!("{prefix}.x_train"), d)?
@@ -180,8 +150,15 @@ impl ExactGp {
         if !(m.targets_ok() && m.alpha >= 0.0) {
             return Err(PredictorError::Config("bad target normalisation".into()));
         }
-        let mut gp = Self::from_parts(x_norm, xt, yn, m.y_mean, m.y_std, m.hyper, m.alpha)?;
-        gp.lml = m.last.lml;
+        let p = Prepared {
+            x_norm,
+            xs: xt,
+            y_mean: m.y_mean,
+            y_std: m.y_std,
+            yn,
+        };
+        let mut gp = Self::from_parts(p, m.hyper, m.alpha)?;
+        gp.lml = m.last.value();
         Ok(gp)
     }
 }

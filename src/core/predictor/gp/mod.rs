@@ -42,12 +42,11 @@ pub use sparse::SparseGp;
 use std::cell::RefCell;
 
 use nalgebra::{DMatrix, DVector};
-use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use super::{meta_to, ErrorEstimate, PredictorError};
+use super::{check_xy, meta_to, ErrorEstimate, PredictorError};
 use crate::core::standardize::Standardizer;
-use crate::core::tensors::{TensorReader, TensorWriter};
+use crate::core::tensors::{TensorError, TensorReader, TensorWriter};
 
 /// Normalised inputs and targets.
 struct Prepared {
@@ -56,6 +55,18 @@ struct Prepared {
     y_mean: f64,
     y_std: f64,
     yn: DVector<f64>,
+}
+
+/// Checks the settings and the data (at least `min` samples), then [`prepare`]s them.
+fn checked_prepare(
+    cfg: &GpConfig,
+    x: &DMatrix<f64>,
+    y: &[f64],
+    min: usize,
+) -> Result<Prepared, PredictorError> {
+    cfg.check()?;
+    check_xy(x, y, min)?;
+    Ok(prepare(cfg, x, y))
 }
 
 /// Standardises the inputs (if `cfg.normalize_x`) and normalises the targets to zero mean and
@@ -107,51 +118,80 @@ thread_local! {
     static SCRATCH: RefCell<(Vec<f64>, Vec<f64>, Vec<f64>)> = const { RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
 }
 
-/// The one fitted number whose name differs between the GPs' files (`lml`, `jitter`).
-trait LastScalar: Serialize + DeserializeOwned {
-    fn get(&self) -> f64;
-    fn set(&mut self, v: f64);
+/// The one fitted number whose name differs between the GPs' files: the exact GP's log
+/// marginal likelihood, the sparse GP's jitter. In the metadata it is the key `lml` or
+/// `jitter` beside the others.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum Last {
+    Lml(f64),
+    Jitter(f64),
+}
+
+impl Last {
+    fn value(self) -> f64 {
+        match self {
+            Last::Lml(v) | Last::Jitter(v) => v,
+        }
+    }
 }
 
 /// What both GPs store besides their own tensors: the kernel hyperparameters, the diagonal
-/// `alpha`, the target normalisation and one more number `last`. The tensor
+/// `alpha`, the target normalisation and one more number [`Last`]. The tensor
 /// `{prefix}.scalars` holds them bit-exact, `[length scales.., amplitude, noise, alpha,
 /// y_mean, y_std, last]`; the JSON metadata repeats them for people to read (JSON floats need
 /// not round-trip) and gives the input dimension.
 #[derive(Serialize, Deserialize)]
-struct GpMeta<L> {
+struct GpMeta {
     hyper: RbfHyper,
     alpha: f64,
     y_mean: f64,
     y_std: f64,
     #[serde(flatten)]
-    last: L,
+    last: Last,
 }
 
-impl<L: LastScalar> GpMeta<L> {
+impl GpMeta {
     /// Writes `{prefix}.x_mean`, `{prefix}.x_scale` and `{prefix}.scalars`; the metadata.
     fn write(
-        &self,
         w: &mut TensorWriter,
         prefix: &str,
-        x_norm: &Standardizer,
+        (x_norm, hyper): (&Standardizer, &RbfHyper),
+        [alpha, y_mean, y_std]: [f64; 3],
+        last: Last,
     ) -> serde_json::Value {
         x_norm.write(w, &format!("{prefix}.x"));
-        let h = &self.hyper;
-        let mut v = h.length_scales.clone();
-        v.extend([h.amplitude, h.noise]);
-        v.extend([self.alpha, self.y_mean, self.y_std, self.last.get()]);
+        let mut v = hyper.length_scales.clone();
+        v.extend([hyper.amplitude, hyper.noise]);
+        v.extend([alpha, y_mean, y_std, last.value()]);
         w.put_vec(&format!("{prefix}.scalars"), &v);
-        meta_to(self)
+        meta_to(&GpMeta {
+            hyper: hyper.clone(),
+            alpha,
+            y_mean,
+            y_std,
+            last,
+        })
     }
 
-    /// Parses the metadata, then takes every number from `{prefix}.scalars`.
+    /// Parses the metadata (whose last number must be of the kind `last` makes), then takes
+    /// every number from `{prefix}.scalars`.
     fn read(
         r: &TensorReader<'_>,
         prefix: &str,
         meta: serde_json::Value,
+        last: fn(f64) -> Last,
     ) -> Result<Self, PredictorError> {
         let mut m: Self = super::meta_from(meta)?;
+        let want = last(f64::NAN);
+        if std::mem::discriminant(&m.last) != std::mem::discriminant(&want) {
+            let name = match want {
+                Last::Lml(_) => "lml",
+                Last::Jitter(_) => "jitter",
+            };
+            let e = <serde_json::Error as serde::de::Error>::missing_field(name);
+            return Err(TensorError::Json(e).into());
+        }
         let h = &mut m.hyper;
         let d = h.length_scales.len();
         let v = r.vec(&format!("{prefix}.scalars"), d + 6)?;
@@ -159,7 +199,7 @@ impl<L: LastScalar> GpMeta<L> {
         h.amplitude = v[d];
         h.noise = v[d + 1];
         (m.alpha, m.y_mean, m.y_std) = (v[d + 2], v[d + 3], v[d + 4]);
-        m.last.set(v[d + 5]);
+        m.last = last(v[d + 5]);
         Ok(m)
     }
 

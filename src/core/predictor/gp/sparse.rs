@@ -2,16 +2,15 @@
 //! the collapsed variational (Titsias) / DTC predictive, its predictions and its file layout.
 
 use nalgebra::{DMatrix, DVector};
-use serde::{Deserialize, Serialize};
 
 use super::hyper::fit_hyper;
 use super::kernel::{cross_kernel, cross_kernel_gemm, kernel_column, scale_cols, sqdist, RbfHyper};
 use super::{
-    dot, estimate, prepare, scaled_query, GpConfig, GpMeta, InducingInit, LastScalar, Prepared,
+    checked_prepare, dot, estimate, scaled_query, GpConfig, GpMeta, InducingInit, Last, Prepared,
     SCRATCH,
 };
 use crate::core::linalg::{self, forward_subst};
-use crate::core::predictor::{check_xy, ErrorEstimate, ErrorPredictor, PredictorError};
+use crate::core::predictor::{ErrorEstimate, ErrorPredictor, PredictorError};
 use crate::core::rng;
 use crate::core::standardize::Standardizer;
 use crate::core::tensors::{TensorReader, TensorWriter};
@@ -78,21 +77,6 @@ fn subset(n: usize, k: usize, seed: u64) -> Vec<usize> {
     idx
 }
 
-/// The sparse GP's last stored number: the jitter its inducing covariance factored at.
-#[derive(Serialize, Deserialize)]
-struct Jitter {
-    jitter: f64,
-}
-
-impl LastScalar for Jitter {
-    fn get(&self) -> f64 {
-        self.jitter
-    }
-    fn set(&mut self, v: f64) {
-        self.jitter = v;
-    }
-}
-
 /// A sparse GP with inducing points (collapsed variational / DTC predictive).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SparseGp {
@@ -118,9 +102,7 @@ impl SparseGp {
         y: &[f64],
         seed: u64,
     ) -> Result<Self, PredictorError> {
-        cfg.check()?;
-        check_xy(x, y, 2)?;
-        let p = prepare(cfg, x, y);
+        let p = checked_prepare(cfg, x, y, 2)?;
         let n = y.len();
         let hyper = if n <= cfg.hyper_subset {
             fit_hyper(cfg, &p.xs, &p.yn, seed)?.hyper
@@ -156,9 +138,7 @@ impl SparseGp {
         z: &DMatrix<f64>,
         hyper: RbfHyper,
     ) -> Result<Self, PredictorError> {
-        cfg.check()?;
-        check_xy(x, y, 1)?;
-        let p = prepare(cfg, x, y);
+        let p = checked_prepare(cfg, x, y, 1)?;
         let zs = p.x_norm.apply_matrix(z);
         Self::from_inducing(cfg, p, zs, hyper)
     }
@@ -263,16 +243,13 @@ impl SparseGp {
         w.put_matrix(&format!("{prefix}.luu"), &self.luu);
         w.put_matrix(&format!("{prefix}.lb"), &self.lb);
         w.put_vec(&format!("{prefix}.c"), self.c.as_slice());
-        let meta = GpMeta {
-            hyper: self.hyper.clone(),
-            alpha: self.alpha_diag,
-            y_mean: self.y_mean,
-            y_std: self.y_std,
-            last: Jitter {
-                jitter: self.jitter,
-            },
-        };
-        meta.write(w, prefix, &self.x_norm)
+        GpMeta::write(
+            w,
+            prefix,
+            (&self.x_norm, &self.hyper),
+            [self.alpha_diag, self.y_mean, self.y_std],
+            Last::Jitter(self.jitter),
+        )
     }
 
     pub(crate) fn read(
@@ -280,7 +257,7 @@ impl SparseGp {
         prefix: &str,
         meta: serde_json::Value,
     ) -> Result<Self, PredictorError> {
-        let m: GpMeta<Jitter> = GpMeta::read(r, prefix, meta)?;
+        let m: GpMeta = GpMeta::read(r, prefix, meta, Last::Jitter)?;
         let d = m.hyper.length_scales.len();
         m.hyper.check(d)?;
         let z = r.matrix_any_rows(&format!("{prefix}.z"), d)?.transpose();
@@ -311,7 +288,7 @@ impl SparseGp {
             y_std: m.y_std,
             hyper: m.hyper,
             alpha_diag: m.alpha,
-            jitter: m.last.jitter,
+            jitter: m.last.value(),
             luu,
             lb,
             c,
