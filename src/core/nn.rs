@@ -755,7 +755,7 @@ struct Dropout {
 impl Dropout {
     fn new(p: f64) -> Option<Self> {
         let keep = 1.0 - p;
-        (p > 0.0).then(|| Dropout {
+        (p > 0.0).then_some(Dropout {
             keep,
             threshold: (keep * 4_294_967_296.0) as u64,
         })
