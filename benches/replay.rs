@@ -23,7 +23,8 @@ use bagger::core::predictor::ErrorPredictor;
 use bagger::core::rng::step_key;
 use bagger::msgs::{Command, Header, Observation, RosMessage, Time};
 use bagger::record::{encode as encode_cdr, schema_text as ros2msg_schema};
-use bagger::replay::bag::{assemble_steps, read_bag_bytes, BagOptions, Step};
+use bagger::replay::bag::{read_roles_bytes, BagOptions};
+use bagger::replay::steps::{assemble_steps, Step};
 use bagger::replay::engine::{replay, NoviceSource};
 
 const N: usize = 20_000;
@@ -150,7 +151,7 @@ fn bag_bytes() -> Vec<u8> {
 fn bench(c: &mut Criterion) {
     let bytes = bag_bytes();
     let opts = BagOptions::default();
-    let bag = read_bag_bytes("bench.mcap", &bytes, &opts).unwrap();
+    let bag = read_roles_bytes("bench.mcap", &bytes, &opts).unwrap();
     let steps: Vec<Step> = assemble_steps(&bag, 0, &opts);
     assert_eq!(steps.len(), N);
     let mut data = Dataset::new(11, 2);
@@ -190,7 +191,7 @@ fn bench(c: &mut Criterion) {
     });
     g.bench_function("read_and_replay", |b| {
         b.iter(|| {
-            let bag = read_bag_bytes("bench.mcap", &bytes, &opts).unwrap();
+            let bag = read_roles_bytes("bench.mcap", &bytes, &opts).unwrap();
             let st = assemble_steps(&bag, 0, &opts);
             replay(
                 gate.as_ref(),

@@ -3,9 +3,8 @@
 mod replay_support;
 
 use bagger::msgs::{Command, Float64MultiArray, JointState, Observation};
-use bagger::replay::bag::{
-    assemble_steps, read_bag, read_bag_bytes, BagError, BagOptions, JointField, MsgType,
-};
+use bagger::replay::bag::{read_roles, read_roles_bytes, BagError, BagOptions, JointField, MsgType};
+use bagger::replay::steps::assemble_steps;
 use replay_support::*;
 
 fn opts() -> BagOptions {
@@ -22,7 +21,7 @@ fn one_line(e: &BagError, path: &str) -> String {
 #[test]
 fn bagger_types_match_by_episode_and_step() {
     let bytes = bagger_bag(3, 40, Some(4096));
-    let bag = read_bag_bytes("a.mcap", &bytes, &opts()).unwrap();
+    let bag = read_roles_bytes("a.mcap", &bytes, &opts()).unwrap();
     assert!(!bag.truncated, "{:?}", bag.warnings);
     assert_eq!(bag.observations.len(), 120);
     assert_eq!(bag.observation_topic.as_deref(), Some("/observation"));
@@ -42,9 +41,9 @@ fn reads_from_disk_and_names_missing_file() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("b.mcap");
     std::fs::write(&p, bagger_bag(1, 5, None)).unwrap();
-    assert_eq!(read_bag(&p, &opts()).unwrap().observations.len(), 5);
+    assert_eq!(read_roles(&p, &opts()).unwrap().observations.len(), 5);
     let missing = dir.path().join("nope.mcap");
-    let e = read_bag(&missing, &opts()).unwrap_err();
+    let e = read_roles(&missing, &opts()).unwrap_err();
     one_line(&e, &missing.display().to_string());
     assert!(matches!(e, BagError::Io { .. }));
 }
@@ -72,7 +71,7 @@ fn float64_arrays_match_by_time_within_tolerance() {
         match_tolerance_ns: 10_000_000,
         ..opts()
     };
-    let bag = read_bag_bytes("f.mcap", &bytes, &o).unwrap();
+    let bag = read_roles_bytes("f.mcap", &bytes, &o).unwrap();
     assert_eq!(bag.expert_topic.as_deref(), Some("/robot/expert_cmd"));
     let steps = assemble_steps(&bag, 7, &o);
     assert_eq!(steps.len(), 50);
@@ -112,7 +111,7 @@ fn joint_state_fields_and_big_endian() {
         joint_fields: vec![JointField::Position, JointField::Velocity],
         ..opts()
     };
-    let bag = read_bag_bytes("j.mcap", &bytes, &o).unwrap();
+    let bag = read_roles_bytes("j.mcap", &bytes, &o).unwrap();
     let steps = assemble_steps(&bag, 0, &o);
     assert_eq!(steps.len(), 10);
     assert_eq!(steps[3].state, vec![3.0, 1.0, 0.5, -3.0]);
@@ -123,10 +122,10 @@ fn joint_state_fields_and_big_endian() {
 #[test]
 fn truncated_bag_replays_everything_before_the_cut() {
     let full = bagger_bag(2, 100, Some(2048));
-    let whole = read_bag_bytes("t.mcap", &full, &opts()).unwrap();
+    let whole = read_roles_bytes("t.mcap", &full, &opts()).unwrap();
     for frac in [0.3, 0.55, 0.8, 0.97] {
         let cut = &full[..(full.len() as f64 * frac) as usize];
-        let bag = read_bag_bytes("t.mcap", cut, &opts()).unwrap();
+        let bag = read_roles_bytes("t.mcap", cut, &opts()).unwrap();
         assert!(bag.truncated);
         assert_eq!(bag.warnings.len(), 1, "{:?}", bag.warnings);
         assert!(bag.warnings[0].starts_with("t.mcap: file is cut off"));
@@ -140,7 +139,7 @@ fn truncated_bag_replays_everything_before_the_cut() {
     // Unchunked: a cut mid-record drops only that record.
     let full = bagger_bag(1, 60, None);
     let cut = &full[..full.len() / 2];
-    let bag = read_bag_bytes("u.mcap", cut, &opts()).unwrap();
+    let bag = read_roles_bytes("u.mcap", cut, &opts()).unwrap();
     assert!(bag.truncated);
     assert!(bag.observations.len() >= 25, "{}", bag.observations.len());
 }
@@ -153,7 +152,7 @@ fn cut_before_any_message_is_an_error() {
         .find(|&i| full[i] == 0x06 && looks_like_chunk(&full, i))
         .unwrap();
     let cut = &full[..chunk + 40];
-    let e = read_bag_bytes("c.mcap", cut, &opts()).unwrap_err();
+    let e = read_roles_bytes("c.mcap", cut, &opts()).unwrap_err();
     let s = one_line(&e, "c.mcap");
     assert!(matches!(e, BagError::NoMessages { .. }), "{s}");
 }
@@ -169,7 +168,7 @@ fn corrupt_chunk_is_a_one_line_error() {
     let mut bad = full.clone();
     let at = chunks[2] + 200;
     bad[at] ^= 0x5A;
-    let e = read_bag_bytes("x.mcap", &bad, &opts()).unwrap_err();
+    let e = read_roles_bytes("x.mcap", &bad, &opts()).unwrap_err();
     let s = one_line(&e, "x.mcap");
     assert!(matches!(e, BagError::Corrupt { .. }), "{s}");
     assert!(s.contains("corrupt"), "{s}");
@@ -194,7 +193,7 @@ fn missing_schema_is_a_one_line_error() {
     let id_at = pos - 4 - 2;
     assert_eq!(&full[id_at..id_at + 2], &1u16.to_le_bytes());
     full[id_at..id_at + 2].copy_from_slice(&77u16.to_le_bytes());
-    let e = read_bag_bytes("m.mcap", &full, &opts()).unwrap_err();
+    let e = read_roles_bytes("m.mcap", &full, &opts()).unwrap_err();
     let s = one_line(&e, "m.mcap");
     assert!(
         matches!(e, BagError::MissingSchema { schema_id: 1, .. }),
@@ -211,14 +210,14 @@ fn channel_without_schema_needs_a_type() {
         b.write(obs, T0_NS + k as u64, &f64_array(vec![k as f64; 3]));
     }
     let bytes = b.finish();
-    let e = read_bag_bytes("n.mcap", &bytes, &opts()).unwrap_err();
+    let e = read_roles_bytes("n.mcap", &bytes, &opts()).unwrap_err();
     let s = one_line(&e, "n.mcap");
     assert!(matches!(e, BagError::NoSchema { .. }), "{s}");
     let o = BagOptions {
         observation_type: Some(MsgType::Float64MultiArray),
         ..opts()
     };
-    let bag = read_bag_bytes("n.mcap", &bytes, &o).unwrap();
+    let bag = read_roles_bytes("n.mcap", &bytes, &o).unwrap();
     assert_eq!(bag.observations[4].data, vec![4.0; 3]);
 }
 
@@ -232,7 +231,7 @@ fn unknown_type_is_a_one_line_error() {
     );
     b.raw(obs, T0_NS, &[0, 1, 0, 0, 0, 0, 0, 0]);
     let bytes = b.finish();
-    let e = read_bag_bytes("u.mcap", &bytes, &opts()).unwrap_err();
+    let e = read_roles_bytes("u.mcap", &bytes, &opts()).unwrap_err();
     let s = one_line(&e, "u.mcap");
     assert!(matches!(e, BagError::UnknownType { .. }), "{s}");
     assert!(
@@ -248,7 +247,7 @@ fn unknown_type_is_a_one_line_error() {
         observation_type: Some(MsgType::JointState),
         ..opts()
     };
-    let e = read_bag_bytes("v.mcap", &bytes, &o).unwrap_err();
+    let e = read_roles_bytes("v.mcap", &bytes, &o).unwrap_err();
     assert!(
         matches!(e, BagError::TypeMismatch { .. }),
         "{}",
@@ -258,7 +257,7 @@ fn unknown_type_is_a_one_line_error() {
 
 #[test]
 fn empty_and_non_mcap_files() {
-    let e = read_bag_bytes("e.mcap", &[], &opts()).unwrap_err();
+    let e = read_roles_bytes("e.mcap", &[], &opts()).unwrap_err();
     assert!(
         matches!(e, BagError::EmptyFile { .. }),
         "{}",
@@ -266,13 +265,13 @@ fn empty_and_non_mcap_files() {
     );
     let b = BagBuilder::chunked(1024);
     let bytes = b.finish();
-    let e = read_bag_bytes("z.mcap", &bytes, &opts()).unwrap_err();
+    let e = read_roles_bytes("z.mcap", &bytes, &opts()).unwrap_err();
     assert!(
         matches!(e, BagError::NoMessages { .. }),
         "{}",
         one_line(&e, "z.mcap")
     );
-    let e = read_bag_bytes("r.mcap", b"not a bag at all, just text\n", &opts()).unwrap_err();
+    let e = read_roles_bytes("r.mcap", b"not a bag at all, just text\n", &opts()).unwrap_err();
     assert!(
         matches!(e, BagError::NotMcap { .. }),
         "{}",
@@ -286,7 +285,7 @@ fn no_observation_topic_lists_the_topics() {
     let c = b.channel::<Command>("/cmd_vel_like");
     b.write(c, T0_NS, &Command::default());
     let bytes = b.finish();
-    let e = read_bag_bytes("o.mcap", &bytes, &opts()).unwrap_err();
+    let e = read_roles_bytes("o.mcap", &bytes, &opts()).unwrap_err();
     let s = one_line(&e, "o.mcap");
     assert!(matches!(e, BagError::NoTopic { .. }), "{s}");
     assert!(s.contains("/cmd_vel_like [bagger_msgs/msg/Command]"), "{s}");
@@ -300,7 +299,7 @@ fn two_namespaces_are_ambiguous() {
     b.write(a, T0_NS, &Observation::default());
     b.write(c, T0_NS, &Observation::default());
     let bytes = b.finish();
-    let e = read_bag_bytes("a.mcap", &bytes, &opts()).unwrap_err();
+    let e = read_roles_bytes("a.mcap", &bytes, &opts()).unwrap_err();
     let s = one_line(&e, "a.mcap");
     assert!(
         s.contains("/robot1/observation, /robot2/observation"),
@@ -311,7 +310,7 @@ fn two_namespaces_are_ambiguous() {
         ..opts()
     };
     assert_eq!(
-        read_bag_bytes("a.mcap", &bytes, &o)
+        read_roles_bytes("a.mcap", &bytes, &o)
             .unwrap()
             .observations
             .len(),
@@ -340,7 +339,7 @@ fn undecodable_messages_are_skipped_and_counted() {
         }
     }
     let bytes = b.finish();
-    let bag = read_bag_bytes("d.mcap", &bytes, &opts()).unwrap();
+    let bag = read_roles_bytes("d.mcap", &bytes, &opts()).unwrap();
     assert_eq!(bag.observations.len(), 8);
     assert_eq!(bag.warnings.len(), 1);
     assert!(

@@ -121,7 +121,7 @@ fn train_from_queries_then_replay_with_sweep_and_targets() {
     assert!(summary["calibration"]["k"].as_f64().unwrap().is_finite());
     assert!(summary["tau_for_target_query_rate"].as_f64().is_some());
     // The decisions read back through the library reader.
-    let d = bagger::replay::bag::read_bag_path(
+    let d = bagger::replay::bag::read_roles(
         &out.join("decisions"),
         &bagger::replay::bag::BagOptions {
             decisions_topic: "/replay/decision".into(),

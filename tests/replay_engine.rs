@@ -8,7 +8,8 @@ use bagger::core::gate::{build_gate, GateConfig, GateKind};
 use bagger::core::learner::{Learner, LearnerConfig};
 use bagger::core::model::Model;
 use bagger::msgs::Source;
-use bagger::replay::bag::{assemble_steps, read_bag_bytes, BagOptions, Step};
+use bagger::replay::bag::{read_roles_bytes, BagOptions};
+use bagger::replay::steps::{assemble_steps, Step};
 use bagger::replay::engine::{decision_msg, replay, same_decision, summarize, NoviceSource};
 use bagger::replay::sweep;
 use replay_support::*;
@@ -16,7 +17,7 @@ use replay_support::*;
 fn model_and_steps() -> (Model, Vec<Step>) {
     let bytes = bagger_bag(4, 60, Some(8192));
     let o = BagOptions::default();
-    let steps = assemble_steps(&read_bag_bytes("e.mcap", &bytes, &o).unwrap(), 0, &o);
+    let steps = assemble_steps(&read_roles_bytes("e.mcap", &bytes, &o).unwrap(), 0, &o);
     let mut data = Dataset::new(11, 2);
     for s in steps.iter().filter(|s| s.episode < 2) {
         data.push(&s.state, s.expert.as_deref().unwrap()).unwrap();

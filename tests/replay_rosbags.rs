@@ -6,7 +6,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use bagger::replay::bag::{assemble_steps, read_bag_path, BagOptions};
+use bagger::replay::bag::{read_roles, BagOptions};
+use bagger::replay::steps::assemble_steps;
 
 fn python() -> PathBuf {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
@@ -87,7 +88,7 @@ fn rosbags_float64_bag_reads_bit_for_bit() {
     let s = spec(300);
     let bag = write_with_rosbags(dir.path(), &s);
     let o = BagOptions::default();
-    let contents = read_bag_path(&bag, &o).unwrap();
+    let contents = read_roles(&bag, &o).unwrap();
     assert!(!contents.truncated, "{:?}", contents.warnings);
     assert!(contents.warnings.is_empty(), "{:?}", contents.warnings);
     let steps = assemble_steps(&contents, 0, &o);
@@ -130,7 +131,7 @@ fn rosbags_bag_replays_to_the_in_process_decisions() {
         let gate = build_gate(&cfg).unwrap();
         // From the bag.
         let o = BagOptions::default();
-        let steps = assemble_steps(&read_bag_path(&bag, &o).unwrap(), 0, &o);
+        let steps = assemble_steps(&read_roles(&bag, &o).unwrap(), 0, &o);
         let from_bag = replay(
             gate.as_ref(),
             Some(&model),

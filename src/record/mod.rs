@@ -18,17 +18,20 @@
 //! reader ([`read_bag`], [`resume`]) takes every complete record of a file cut off by a crash
 //! and stops at a chunk whose CRC does not match; [`recover_bag`] (`bagger recover`) rewrites
 //! such files as complete MCAP files that the seeking readers open.
+//!
+//! This is the crate's one MCAP reading layer: replay (`replay::bag`) reads its files through
+//! [`scan_bytes`] and decodes through [`decode`].
 
 mod cdr;
 mod reader;
 mod recover;
 mod writer;
 
-pub use cdr::{decode, encode, CDR_LE_HEADER};
+pub use cdr::{decode, encode, CdrError, CDR_LE_HEADER};
 pub use reader::{
     bag_files, read_bag, read_file, read_queries, resume, scan_bytes, scan_contents, scan_file,
-    BagContents, FileInfo, FileReport, FileScan, FileState, RecordedMessage, Resume, SchemaRecord,
-    EPISODE_TOPIC,
+    BagContents, Damage, FileInfo, FileReport, FileScan, FileState, RecordedMessage, Resume,
+    SchemaRecord, EPISODE_TOPIC,
 };
 pub use recover::{recover_bag, recover_file, FileRecovery, Recovery};
 pub use writer::{schema_text, write_bag_metadata, BagWriter, TopicQos};
@@ -56,7 +59,13 @@ pub enum RecordError {
     #[error("MCAP: {0}")]
     Mcap(#[from] mcap::McapError),
     #[error("CDR: {0}")]
-    Cdr(String),
+    Cdr(#[from] CdrError),
+    #[error("{topic} holds {found}, not {expected}")]
+    WrongType {
+        topic: String,
+        found: String,
+        expected: String,
+    },
     #[error("the writer was already closed")]
     Closed,
     #[error("{path}: {reason}")]

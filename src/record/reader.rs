@@ -34,14 +34,13 @@ impl RecordedMessage {
     /// Decodes the message as `M` (checking the type name).
     pub fn decode<M: RosMessage>(&self) -> Result<M, RecordError> {
         if self.type_name != M::type_name() {
-            return Err(RecordError::Cdr(format!(
-                "{} holds {}, not {}",
-                self.topic,
-                self.type_name,
-                M::type_name()
-            )));
+            return Err(RecordError::WrongType {
+                topic: self.topic.clone(),
+                found: self.type_name.clone(),
+                expected: M::type_name(),
+            });
         }
-        decode(&self.data)
+        Ok(decode(&self.data)?)
     }
 
     /// On the topic whose relative name is `relative` (after any namespace), of type `M`.
@@ -86,6 +85,23 @@ pub struct SchemaRecord {
     pub data: Vec<u8>,
 }
 
+/// Why a walk stopped at (or skipped) a record: the first damage met.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Damage {
+    /// A record, a chunk's contents or a chunk's CRC that mcap does not accept.
+    #[error("{0}")]
+    Unreadable(String),
+    /// A channel that names a schema the file does not define before it.
+    #[error("missing schema: channel '{topic}' refers to schema id {schema_id}, which is not in the file")]
+    MissingSchema { topic: String, schema_id: u16 },
+    /// A message on a channel the file does not define before it.
+    #[error("a message refers to unknown channel {0}")]
+    UnknownChannel(u16),
+    /// A schema or channel id defined twice, differently.
+    #[error("{what} {id} is defined twice, differently")]
+    Redefined { what: &'static str, id: u16 },
+}
+
 /// Everything one walk over a file found (what `bagger recover` copies).
 #[derive(Debug, Clone)]
 pub struct FileScan {
@@ -100,6 +116,8 @@ pub struct FileScan {
     pub metadata: Vec<records::Metadata>,
     /// Byte offsets of the bad chunks met (at most one unless reading on past them).
     pub bad_chunks: Vec<u64>,
+    /// What was wrong at the first of `bad_chunks`.
+    pub damage: Option<Damage>,
 }
 
 impl FileScan {
@@ -112,6 +130,7 @@ impl FileScan {
             messages: Vec::new(),
             metadata: Vec::new(),
             bad_chunks: Vec::new(),
+            damage: None,
         }
     }
 }
@@ -148,7 +167,7 @@ pub fn scan_bytes(buf: &[u8], read_past_bad_chunks: bool) -> Result<FileScan, St
         let body = &buf[body_start..body_start + len as usize];
         let offset = pos as u64;
         pos = body_start + len as usize;
-        let good = match mcap::parse_record(opcode, body) {
+        let taken = match mcap::parse_record(opcode, body) {
             Ok(Record::DataEnd(_)) => {
                 scan.ended = buf.len() >= pos + magic.len() && buf.ends_with(magic);
                 if scan.ended && scan.bad_chunks.is_empty() {
@@ -158,11 +177,12 @@ pub fn scan_bytes(buf: &[u8], read_past_bad_chunks: bool) -> Result<FileScan, St
             }
             Ok(Record::Chunk { header, data }) => take_chunk(&mut scan, header, &data),
             Ok(rec) => take(&mut scan, rec),
-            Err(_) => false,
+            Err(e) => Err(Damage::Unreadable(e.to_string())),
         };
-        if !good {
+        if let Err(damage) = taken {
             if scan.bad_chunks.is_empty() {
                 scan.state = FileState::BadChunk { offset };
+                scan.damage = Some(damage);
             }
             scan.bad_chunks.push(offset);
             if !read_past_bad_chunks {
@@ -174,35 +194,38 @@ pub fn scan_bytes(buf: &[u8], read_past_bad_chunks: bool) -> Result<FileScan, St
 }
 
 /// Reads a chunk's records and keeps them only when the whole chunk reads and its CRC matches.
-fn take_chunk(scan: &mut FileScan, header: records::ChunkHeader, data: &[u8]) -> bool {
+fn take_chunk(
+    scan: &mut FileScan,
+    header: records::ChunkHeader,
+    data: &[u8],
+) -> Result<(), Damage> {
     if header.uncompressed_crc == 0 {
         // A CRC of 0 means "not computed" to MCAP readers; bagger's writer always computes it.
         log::warn!("a chunk without a CRC: its contents are not checked");
     }
-    let Ok(reader) = mcap::read::ChunkReader::new(header, data) else {
-        return false;
-    };
+    let reader = mcap::read::ChunkReader::new(header, data)
+        .map_err(|e| Damage::Unreadable(e.to_string()))?;
     let mut staged = FileScan {
         schemas: scan.schemas.clone(),
         channels: scan.channels.clone(),
         ..FileScan::empty()
     };
     for r in reader {
-        let Ok(rec) = r else { return false };
-        if !take(&mut staged, rec) {
-            return false;
-        }
+        take(
+            &mut staged,
+            r.map_err(|e| Damage::Unreadable(e.to_string()))?,
+        )?;
     }
     scan.schemas = staged.schemas;
     scan.channels = staged.channels;
     scan.metadata.extend(staged.metadata);
     scan.messages.extend(staged.messages);
-    true
+    Ok(())
 }
 
-/// Takes one record. `false`: it contradicts the file (a redefined schema or channel, a channel
+/// Takes one record. `Err`: it contradicts the file (a redefined schema or channel, a channel
 /// without its schema, a message without its channel).
-fn take(scan: &mut FileScan, rec: Record<'_>) -> bool {
+fn take(scan: &mut FileScan, rec: Record<'_>) -> Result<(), Damage> {
     match rec {
         Record::Schema { header, data } => {
             let s = SchemaRecord {
@@ -212,37 +235,48 @@ fn take(scan: &mut FileScan, rec: Record<'_>) -> bool {
                 data: data.into_owned(),
             };
             match scan.schemas.get(&s.id) {
-                Some(old) => *old == s,
+                Some(old) if *old != s => Err(Damage::Redefined {
+                    what: "schema",
+                    id: s.id,
+                }),
+                Some(_) => Ok(()),
                 None => {
                     scan.schemas.insert(s.id, s);
-                    true
+                    Ok(())
                 }
             }
         }
         Record::Channel(c) => {
             if c.schema_id != 0 && !scan.schemas.contains_key(&c.schema_id) {
-                return false;
+                return Err(Damage::MissingSchema {
+                    topic: c.topic,
+                    schema_id: c.schema_id,
+                });
             }
             match scan.channels.get(&c.id) {
-                Some(old) => *old == c,
+                Some(old) if *old != c => Err(Damage::Redefined {
+                    what: "channel",
+                    id: c.id,
+                }),
+                Some(_) => Ok(()),
                 None => {
                     scan.channels.insert(c.id, c);
-                    true
+                    Ok(())
                 }
             }
         }
         Record::Message { header, data } => {
             if !scan.channels.contains_key(&header.channel_id) {
-                return false;
+                return Err(Damage::UnknownChannel(header.channel_id));
             }
             scan.messages.push((header, data.into_owned()));
-            true
+            Ok(())
         }
         Record::Metadata(m) => {
             scan.metadata.push(m);
-            true
+            Ok(())
         }
-        _ => true,
+        _ => Ok(()),
     }
 }
 

@@ -1,6 +1,8 @@
 //! Reading ROS 2 MCAP bags for replay and training.
 //!
-//! A bag is read whole into memory and streamed with the `mcap` crate. Each configured *role*
+//! A bag is read whole into memory and walked by [`crate::record::scan_bytes`], the crate's one
+//! MCAP reader (chunk CRCs checked, a file cut off mid-write read up to the cut), and its
+//! payloads are decoded by [`crate::record::decode`], its one CDR decoder. Each configured *role*
 //! (observation, novice command, expert command, queries, decisions) names a topic; the channel
 //! that carries it is found by exact name (with or without the leading `/`), else by a unique
 //! namespaced match (`/robot1/observation` for `observation`). Its message type comes from the
@@ -23,22 +25,15 @@
 //!
 //! Faults are [`BagError`]s whose `Display` is one line naming the file. A file cut off
 //! mid-write (no end magic) is not an error: everything before the cut is returned, with a
-//! warning in [`BagContents::warnings`]. A single message that fails to decode is skipped and
+//! warning in [`BagRoles::warnings`]. A single message that fails to decode is skipped and
 //! counted in the warnings.
 //!
-//! Steps ([`assemble_steps`]): when the observation and a command both carry episode/step
-//! fields, the command for step (e, k) is the first one stamped (e, k). Otherwise each command is
-//! given to the nearest preceding observation (its own time minus at most
-//! [`BagOptions::match_tolerance_ns`]): the observation it answers. Times are header stamps when
-//! both sides carry non-zero ones, else the bag's log times. Observations without episode/step
-//! fields are numbered episode = the bag's index in the list, step = their order in the bag.
+//! The steps of a bag are assembled from what is read here by [`super::steps`].
 
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use byteorder::{BigEndian, LittleEndian};
-use serde::de::DeserializeOwned;
-
+use crate::record::{self, decode, CdrError, Damage, FileState, RecordError};
 use crate::msgs::{Command, Decision, Float64MultiArray, JointState, Observation, QueriedSample};
 
 /// A fault in one bag. `Display` is one line that starts with the file name.
@@ -99,6 +94,12 @@ pub enum BagError {
         topic: String,
         encoding: String,
     },
+    #[error("{path}: {source}")]
+    Record {
+        path: String,
+        #[source]
+        source: RecordError,
+    },
     #[error("{path}: corrupt data after {messages} messages: {detail}")]
     Corrupt {
         path: String,
@@ -126,32 +127,6 @@ pub enum BagError {
         ty: String,
         detail: String,
     },
-}
-
-/// A fault in one CDR payload.
-#[derive(Debug, thiserror::Error)]
-pub enum DecodeError {
-    #[error("payload of {0} bytes is shorter than the 4-byte encapsulation header")]
-    Short(usize),
-    #[error("unsupported CDR encapsulation {0:#04x}{1:02x} (plain CDR 0x0000/0x0001 only)")]
-    Encapsulation(u8, u8),
-    #[error("CDR: {0}")]
-    Cdr(String),
-}
-
-/// Decodes one CDR payload (4-byte encapsulation header, then the body).
-pub fn decode_cdr<M: DeserializeOwned>(payload: &[u8]) -> Result<M, DecodeError> {
-    if payload.len() < 4 {
-        return Err(DecodeError::Short(payload.len()));
-    }
-    let body = &payload[4..];
-    let r = match (payload[0], payload[1]) {
-        (0x00, 0x00) => cdr_encoding::from_bytes::<M, BigEndian>(body),
-        (0x00, 0x01) => cdr_encoding::from_bytes::<M, LittleEndian>(body),
-        (a, b) => return Err(DecodeError::Encapsulation(a, b)),
-    };
-    r.map(|(m, _)| m)
-        .map_err(|e| DecodeError::Cdr(e.to_string()))
 }
 
 /// A JointState field to read as a vector.
@@ -349,7 +324,7 @@ pub struct Sample {
 
 /// Everything replay reads from one bag.
 #[derive(Debug, Clone, Default)]
-pub struct BagContents {
+pub struct BagRoles {
     pub path: String,
     /// `(topic, type)` of every channel in the bag.
     pub topics: Vec<(String, String)>,
@@ -393,8 +368,9 @@ fn topic_match(topic: &str, want: &str) -> u8 {
 }
 
 /// The MCAP files of a bag argument: the file itself, or for a directory (rosbag2's layout,
-/// `<name>_<i>.mcap` and `metadata.yaml`) its `.mcap` files in name order.
-pub fn bag_files(path: &Path) -> Result<Vec<std::path::PathBuf>, BagError> {
+/// `<name>_<i>.mcap` and `metadata.yaml`) its `.mcap` files in the order they were written
+/// ([`record::bag_files`]).
+fn bag_argument_files(path: &Path) -> Result<Vec<PathBuf>, BagError> {
     let p = path.display().to_string();
     let meta = std::fs::metadata(path).map_err(|source| BagError::Io {
         path: p.clone(),
@@ -403,16 +379,16 @@ pub fn bag_files(path: &Path) -> Result<Vec<std::path::PathBuf>, BagError> {
     if !meta.is_dir() {
         return Ok(vec![path.to_owned()]);
     }
-    let rd = std::fs::read_dir(path).map_err(|source| BagError::Io {
-        path: p.clone(),
-        source,
+    let files = record::bag_files(path).map_err(|e| match e {
+        RecordError::Dir { source, .. } | RecordError::Io { source, .. } => BagError::Io {
+            path: p.clone(),
+            source,
+        },
+        other => BagError::Record {
+            path: p.clone(),
+            source: other,
+        },
     })?;
-    let mut files: Vec<std::path::PathBuf> = rd
-        .filter_map(|e| e.ok())
-        .map(|e| e.path())
-        .filter(|f| f.extension().is_some_and(|x| x == "mcap") && f.is_file())
-        .collect();
-    files.sort();
     if files.is_empty() {
         return Err(BagError::NoFiles { path: p });
     }
@@ -421,11 +397,16 @@ pub fn bag_files(path: &Path) -> Result<Vec<std::path::PathBuf>, BagError> {
 
 /// Reads a bag argument: one MCAP file, or a rosbag2 directory whose files are read in order and
 /// merged into one bag (its split files continue one another).
-pub fn read_bag_path(path: &Path, opts: &BagOptions) -> Result<BagContents, BagError> {
-    let files = bag_files(path)?;
-    let mut merged: Option<BagContents> = None;
+pub fn read_roles(path: &Path, opts: &BagOptions) -> Result<BagRoles, BagError> {
+    let files = bag_argument_files(path)?;
+    let mut merged: Option<BagRoles> = None;
     for f in &files {
-        let b = read_bag(f, opts)?;
+        let p = f.display().to_string();
+        let buf = std::fs::read(f).map_err(|source| BagError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        let b = read_roles_bytes(&p, &buf, opts)?;
         merged = Some(match merged {
             None => b,
             Some(mut m) => {
@@ -454,110 +435,85 @@ pub fn read_bag_path(path: &Path, opts: &BagOptions) -> Result<BagContents, BagE
     Ok(m)
 }
 
-/// Reads one MCAP file.
-pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagContents, BagError> {
-    let p = path.display().to_string();
-    let buf = std::fs::read(path).map_err(|source| BagError::Io {
-        path: p.clone(),
-        source,
-    })?;
-    read_bag_bytes(&p, &buf, opts)
-}
-
-/// Reads a bag already in memory; `path` names it in errors.
-pub fn read_bag_bytes(path: &str, buf: &[u8], opts: &BagOptions) -> Result<BagContents, BagError> {
+/// Reads one MCAP file already in memory; `path` names it in errors. The file is walked by
+/// [`record::scan_bytes`] (every complete record, chunk CRCs checked, a cut-off end tolerated).
+pub fn read_roles_bytes(path: &str, buf: &[u8], opts: &BagOptions) -> Result<BagRoles, BagError> {
     let path_s = path.to_owned();
     if buf.is_empty() {
         return Err(BagError::EmptyFile { path: path_s });
     }
-    if buf.len() < mcap::MAGIC.len() || &buf[..mcap::MAGIC.len()] != mcap::MAGIC {
-        return Err(BagError::NotMcap { path: path_s });
-    }
-    let complete = buf.len() >= 2 * mcap::MAGIC.len() && buf.ends_with(mcap::MAGIC);
-
-    // Pass 1: stream raw messages, keep those of channels that could play a role.
-    let stream = mcap::read::RawMessageStream::new_with_options(
-        buf,
-        mcap::read::Options::ValidateChunkCrcs.into(),
-    )
-    .map_err(|e| BagError::Corrupt {
-        path: path_s.clone(),
-        messages: 0,
-        detail: e.to_string(),
-    })?;
-    let mut stream = stream;
-    let mut chans: HashMap<u16, Chan> = HashMap::new();
-    let mut kept: HashMap<u16, Vec<(u64, Vec<u8>)>> = HashMap::new();
-    let mut messages = 0usize;
+    let scan =
+        record::scan_bytes(buf, false).map_err(|_| BagError::NotMcap { path: path_s.clone() })?;
+    let messages = scan.messages.len();
+    // A walk stopped by damage does not reach the data end; the file's own end tells a damaged
+    // file (an error) from one cut off by a crash (read up to the cut).
+    let ends_with_magic = buf.len() >= 2 * mcap::MAGIC.len() && buf.ends_with(mcap::MAGIC);
     let mut truncated = false;
     let mut warnings = Vec::new();
-    loop {
-        let item = match stream.next() {
-            None => break,
-            Some(item) => item,
-        };
-        match item {
-            Ok(raw) => {
-                messages += 1;
-                let id = raw.header.channel_id;
-                if let std::collections::hash_map::Entry::Vacant(e) = chans.entry(id) {
-                    let Some(c) = stream.get_channel(id) else {
-                        return Err(BagError::Corrupt {
-                            path: path_s,
-                            messages,
-                            detail: format!("message refers to unknown channel {id}"),
-                        });
-                    };
-                    e.insert(Chan {
-                        topic: c.topic.clone(),
-                        schema: c
-                            .schema
-                            .as_ref()
-                            .map(|s| (s.name.clone(), s.encoding.clone())),
-                        encoding: c.message_encoding.clone(),
-                    });
-                }
-                let topic = chans.get(&id).map(|c| c.topic.as_str()).unwrap_or("");
-                if Role::ALL
-                    .iter()
-                    .any(|r| topic_match(topic, opts.topic(*r)) > 0)
-                {
-                    kept.entry(id)
-                        .or_default()
-                        .push((raw.header.log_time, raw.data.into_owned()));
-                }
-            }
-            Err(mcap::McapError::UnknownSchema(topic, schema_id)) => {
-                return Err(BagError::MissingSchema {
-                    path: path_s,
-                    topic,
-                    schema_id,
-                })
-            }
-            Err(e) if !complete => {
-                truncated = true;
-                warnings.push(format!(
-                    "{path_s}: file is cut off (no end magic): read {messages} messages before the cut ({e})"
-                ));
-                break;
-            }
-            Err(e) => {
-                return Err(BagError::Corrupt {
-                    path: path_s,
-                    messages,
-                    detail: e.to_string(),
-                })
-            }
+    match (scan.state, &scan.damage) {
+        (FileState::Complete, _) => {}
+        (FileState::BadChunk { .. }, Some(Damage::MissingSchema { topic, schema_id })) => {
+            return Err(BagError::MissingSchema {
+                path: path_s,
+                topic: topic.clone(),
+                schema_id: *schema_id,
+            })
         }
-    }
-    if !complete && !truncated {
-        truncated = true;
-        warnings.push(format!(
-            "{path_s}: file is cut off (no end magic): read {messages} messages before the cut"
-        ));
+        (FileState::BadChunk { offset }, damage) if ends_with_magic => {
+            return Err(BagError::Corrupt {
+                path: path_s,
+                messages,
+                detail: format!(
+                    "bad record at byte {offset}: {}",
+                    damage.as_ref().map(|d| d.to_string()).unwrap_or_default()
+                ),
+            })
+        }
+        (FileState::BadChunk { offset }, damage) => {
+            truncated = true;
+            warnings.push(format!(
+                "{path_s}: file is cut off (no end magic): read {messages} messages before the cut (bad record at byte {offset}: {})",
+                damage.as_ref().map(|d| d.to_string()).unwrap_or_default()
+            ));
+        }
+        (FileState::CutOff, _) => {
+            truncated = true;
+            warnings.push(format!(
+                "{path_s}: file is cut off (no end magic): read {messages} messages before the cut"
+            ));
+        }
     }
     if messages == 0 {
         return Err(BagError::NoMessages { path: path_s });
+    }
+
+    // The channels that carry messages, and the messages of those that could play a role.
+    let mut chans: HashMap<u16, Chan> = HashMap::new();
+    let mut kept: HashMap<u16, Vec<(u64, &[u8])>> = HashMap::new();
+    for (h, data) in &scan.messages {
+        let id = h.channel_id;
+        if let std::collections::hash_map::Entry::Vacant(e) = chans.entry(id) {
+            // scan_bytes admits no message without its channel, nor a channel without its schema.
+            let Some(c) = scan.channels.get(&id) else {
+                continue;
+            };
+            e.insert(Chan {
+                topic: c.topic.clone(),
+                schema: scan
+                    .schemas
+                    .get(&c.schema_id)
+                    .filter(|_| c.schema_id != 0)
+                    .map(|s| (s.name.clone(), s.encoding.clone())),
+                encoding: c.message_encoding.clone(),
+            });
+        }
+        let topic = chans.get(&id).map(|c| c.topic.as_str()).unwrap_or("");
+        if Role::ALL
+            .iter()
+            .any(|r| topic_match(topic, opts.topic(*r)) > 0)
+        {
+            kept.entry(id).or_default().push((h.log_time, data));
+        }
     }
 
     let mut topics: Vec<(String, String)> = chans
@@ -572,7 +528,7 @@ pub fn read_bag_bytes(path: &str, buf: &[u8], opts: &BagOptions) -> Result<BagCo
     topics.sort();
     topics.dedup();
 
-    let mut out = BagContents {
+    let mut out = BagRoles {
         path: path_s.clone(),
         topics: topics.clone(),
         messages,
@@ -623,10 +579,10 @@ pub fn read_bag_bytes(path: &str, buf: &[u8], opts: &BagOptions) -> Result<BagCo
         }
         let Some(ty) = ty else { continue };
         // Messages of this topic in log order (channels interleaved by time, stable).
-        let mut msgs: Vec<&(u64, Vec<u8>)> = ids
+        let mut msgs: Vec<(u64, &[u8])> = ids
             .iter()
             .filter_map(|id| kept.get(id))
-            .flat_map(|v| v.iter())
+            .flat_map(|v| v.iter().copied())
             .collect();
         msgs.sort_by_key(|m| m.0);
         let decoded = decode_role(&path_s, &topic, role, ty, &msgs, opts, &mut out)?;
@@ -745,7 +701,7 @@ fn joint_vector(js: &JointState, fields: &[JointField]) -> Vec<f64> {
     v
 }
 
-fn nonzero(ns: u64) -> Option<u64> {
+pub(super) fn nonzero(ns: u64) -> Option<u64> {
     (ns != 0).then_some(ns)
 }
 
@@ -756,16 +712,16 @@ fn decode_role(
     topic: &str,
     role: Role,
     ty: MsgType,
-    msgs: &[&(u64, Vec<u8>)],
+    msgs: &[(u64, &[u8])],
     opts: &BagOptions,
-    out: &mut BagContents,
+    out: &mut BagRoles,
 ) -> Result<Vec<Sample>, BagError> {
     let mut samples = Vec::with_capacity(msgs.len());
     let mut bad = 0usize;
     let mut first_err: Option<String> = None;
-    for (log_time, data) in msgs.iter().map(|m| (m.0, &m.1)) {
-        let r: Result<Option<Sample>, DecodeError> = match ty {
-            MsgType::Observation => decode_cdr::<Observation>(data).map(|m| {
+    for &(log_time, data) in msgs {
+        let r: Result<Option<Sample>, CdrError> = match ty {
+            MsgType::Observation => decode::<Observation>(data).map(|m| {
                 Some(Sample {
                     log_time,
                     stamp: nonzero(m.header.stamp.as_nanos()),
@@ -775,7 +731,7 @@ fn decode_role(
                     data: m.data,
                 })
             }),
-            MsgType::Command => decode_cdr::<Command>(data).map(|m| {
+            MsgType::Command => decode::<Command>(data).map(|m| {
                 Some(Sample {
                     log_time,
                     stamp: nonzero(m.header.stamp.as_nanos()),
@@ -785,7 +741,7 @@ fn decode_role(
                     data: m.data,
                 })
             }),
-            MsgType::Float64MultiArray => decode_cdr::<Float64MultiArray>(data).map(|m| {
+            MsgType::Float64MultiArray => decode::<Float64MultiArray>(data).map(|m| {
                 Some(Sample {
                     log_time,
                     stamp: None,
@@ -795,7 +751,7 @@ fn decode_role(
                     data: m.data,
                 })
             }),
-            MsgType::JointState => decode_cdr::<JointState>(data).map(|m| {
+            MsgType::JointState => decode::<JointState>(data).map(|m| {
                 Some(Sample {
                     log_time,
                     stamp: nonzero(m.header.stamp.as_nanos()),
@@ -805,11 +761,11 @@ fn decode_role(
                     data: joint_vector(&m, &opts.joint_fields),
                 })
             }),
-            MsgType::QueriedSample => decode_cdr::<QueriedSample>(data).map(|m| {
+            MsgType::QueriedSample => decode::<QueriedSample>(data).map(|m| {
                 out.queries.push((log_time, m));
                 None
             }),
-            MsgType::Decision => decode_cdr::<Decision>(data).map(|m| {
+            MsgType::Decision => decode::<Decision>(data).map(|m| {
                 out.decisions.push((log_time, m));
                 None
             }),
@@ -842,137 +798,4 @@ fn decode_role(
         ));
     }
     Ok(samples)
-}
-
-/// One control step assembled from a bag: the state and the commands that answer it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Step {
-    /// The observation's log time (ns): decisions are written with it.
-    pub log_time: u64,
-    /// The observation's header stamp (ns), or its log time when it has none.
-    pub stamp: u64,
-    pub episode: u32,
-    pub step: u32,
-    pub state: Vec<f64>,
-    pub novice: Option<Vec<f64>>,
-    pub expert: Option<Vec<f64>>,
-}
-
-/// Assembles the steps of one bag (see the module docs for the matching rules).
-/// `bag_index` numbers the episode of observations that carry none.
-pub fn assemble_steps(bag: &BagContents, bag_index: u32, opts: &BagOptions) -> Vec<Step> {
-    if bag.observations.is_empty() {
-        // An arbiter recording without an observation topic: its queries are the steps.
-        return bag
-            .queries
-            .iter()
-            .map(|(t, q)| Step {
-                log_time: *t,
-                stamp: nonzero(q.header.stamp.as_nanos()).unwrap_or(*t),
-                episode: q.episode,
-                step: q.step,
-                state: q.observation.clone(),
-                novice: (!q.novice_action.is_empty()).then(|| q.novice_action.clone()),
-                expert: Some(q.expert_action.clone()),
-            })
-            .collect();
-    }
-    let has_keys = bag
-        .observations
-        .iter()
-        .all(|o| o.episode.is_some() && o.step.is_some());
-    let mut steps: Vec<Step> = bag
-        .observations
-        .iter()
-        .enumerate()
-        .map(|(i, o)| Step {
-            log_time: o.log_time,
-            stamp: o.stamp.unwrap_or(o.log_time),
-            episode: if has_keys {
-                o.episode.unwrap_or(0)
-            } else {
-                bag_index
-            },
-            step: if has_keys {
-                o.step.unwrap_or(0)
-            } else {
-                i as u32
-            },
-            state: o.data.clone(),
-            novice: None,
-            expert: None,
-        })
-        .collect();
-    let novice = match_commands(&bag.observations, &bag.novice, has_keys, opts);
-    let expert = match_commands(&bag.observations, &bag.expert, has_keys, opts);
-    for (i, s) in steps.iter_mut().enumerate() {
-        s.novice = novice[i].map(|j| bag.novice[j].data.clone());
-        s.expert = expert[i].map(|j| bag.expert[j].data.clone());
-    }
-    // Queries fill expert labels the expert topic lacks (same episode and step).
-    if has_keys && !bag.queries.is_empty() {
-        let mut by_key: HashMap<(u32, u32), usize> = HashMap::new();
-        for (i, s) in steps.iter().enumerate() {
-            by_key.entry((s.episode, s.step)).or_insert(i);
-        }
-        for (_, q) in &bag.queries {
-            if let Some(&i) = by_key.get(&(q.episode, q.step)) {
-                if steps[i].expert.is_none() {
-                    steps[i].expert = Some(q.expert_action.clone());
-                }
-            }
-        }
-    }
-    steps
-}
-
-/// For each observation, the index of the command that answers it.
-fn match_commands(
-    obs: &[Sample],
-    cmds: &[Sample],
-    obs_keys: bool,
-    opts: &BagOptions,
-) -> Vec<Option<usize>> {
-    let mut out = vec![None; obs.len()];
-    if cmds.is_empty() {
-        return out;
-    }
-    let cmd_keys = cmds.iter().all(|c| c.episode.is_some() && c.step.is_some());
-    if obs_keys && cmd_keys {
-        let mut by_key: HashMap<(u32, u32), usize> = HashMap::with_capacity(cmds.len());
-        for (j, c) in cmds.iter().enumerate() {
-            if let (Some(e), Some(k)) = (c.episode, c.step) {
-                by_key.entry((e, k)).or_insert(j);
-            }
-        }
-        for (i, o) in obs.iter().enumerate() {
-            if let (Some(e), Some(k)) = (o.episode, o.step) {
-                out[i] = by_key.get(&(e, k)).copied();
-            }
-        }
-        return out;
-    }
-    let stamps = obs.iter().all(|o| o.stamp.is_some()) && cmds.iter().all(|c| c.stamp.is_some());
-    let t = |s: &Sample| {
-        if stamps {
-            s.stamp.unwrap_or(s.log_time)
-        } else {
-            s.log_time
-        }
-    };
-    let mut order: Vec<usize> = (0..obs.len()).collect();
-    order.sort_by_key(|&i| t(&obs[i]));
-    let times: Vec<u64> = order.iter().map(|&i| t(&obs[i])).collect();
-    for (j, c) in cmds.iter().enumerate() {
-        let tc = t(c);
-        let n = times.partition_point(|&to| to <= tc);
-        if n == 0 {
-            continue;
-        }
-        let slot = order[n - 1];
-        if tc - times[n - 1] <= opts.match_tolerance_ns && out[slot].is_none() {
-            out[slot] = Some(j);
-        }
-    }
-    out
 }

@@ -19,7 +19,7 @@ use std::collections::HashMap;
 use crate::core::gate::{Actor, Gate, GateDecision, Reason, StepInput};
 use crate::core::model::Model;
 use crate::msgs::{Decision, Header, Source, Time};
-use crate::replay::bag::Step;
+use crate::replay::steps::Step;
 use crate::replay::sweep::StepEval;
 
 /// Where a step's novice action comes from.

@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use crate::core::dataset::Dataset;
 use crate::core::rng;
 use crate::msgs::{Decision, QueriedSample};
-use crate::replay::bag::{assemble_steps, read_bag_path, BagError, BagOptions, Step};
+use crate::replay::bag::{read_roles, BagError, BagOptions};
+use crate::replay::steps::{assemble_steps, Step};
 
 /// The steps of several bags, in order.
 #[derive(Debug, Clone, Default)]
@@ -35,7 +36,7 @@ pub fn load_bags(
     let mut l = Loaded::default();
     for (i, p) in paths.iter().enumerate() {
         on_bag(&p.display().to_string());
-        let b = read_bag_path(p, opts)?;
+        let b = read_roles(p, opts)?;
         let start = l.steps.len();
         l.steps.extend(assemble_steps(&b, i as u32, opts));
         l.bag_steps.push(start..l.steps.len());

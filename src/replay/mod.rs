@@ -1,6 +1,8 @@
 //! Offline replay of MCAP bags through a gate; tau sweeps and split-conformal calibration.
 //!
-//! - [`bag`]: reading ROS 2 MCAP bags (the arbiter's recordings and other tools' bags) into steps.
+//! - [`bag`]: the topics of ROS 2 MCAP bags (the arbiter's recordings and other tools' bags) by
+//!   role, read through [`crate::record`].
+//! - [`steps`]: control steps assembled from those roles.
 //! - [`calibrate`]: split-conformal `k` for a target miss rate.
 //! - [`sweep`]: query rate and miss rate against tau.
 //! - [`plot`]: PNG line plots with no system dependencies.
@@ -12,4 +14,5 @@ pub mod calibrate;
 pub mod engine;
 pub mod load;
 pub mod plot;
+pub mod steps;
 pub mod sweep;
