@@ -411,17 +411,13 @@ fn gates_decide_with_reasons() {
     // configs
     let g = build_gate(&GateConfig {
         gate: GateKind::Dagger,
-        beta_schedule: "linear".into(),
+        beta_schedule: "linear".parse().unwrap(),
         ..GateConfig::default()
     })
     .unwrap();
     assert_eq!(g.name(), "dagger");
-    assert!(build_gate(&GateConfig {
-        beta_schedule: "cubic".into(),
-        gate: GateKind::Dagger,
-        ..GateConfig::default()
-    })
-    .is_err());
+    // An unknown schedule is refused where the string is parsed.
+    assert!("cubic".parse::<bagger::core::gate::BetaScheduleKind>().is_err());
     assert!(build_gate(&GateConfig {
         tau: f64::NAN,
         ..GateConfig::default()

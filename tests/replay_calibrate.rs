@@ -1,7 +1,7 @@
 //! Split-conformal calibration reaches its target miss rate on held-out data whose residuals are
 //! far from normal, where the Gaussian k misses it.
 
-use bagger::replay::calibrate::{conformal_k, exceedance_rate};
+use bagger::core::calibrate::{conformal_k, exceedance_rate};
 use bagger::replay::sweep::{row, StepEval};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
@@ -126,7 +126,7 @@ fn calibrated_gate_bounds_the_miss_rate_at_every_tau() {
 fn calibrate_a_trained_model_on_held_out_pairs() {
     use bagger::core::dataset::Dataset;
     use bagger::core::learner::{Learner, LearnerConfig};
-    use bagger::replay::calibrate::calibrate_on_dataset;
+    use bagger::core::calibrate::calibrate_on_dataset;
     let pair = |i: usize| {
         let s: Vec<f64> = (0..11)
             .map(|j| ((i * 11 + j) as f64 * 0.61).sin())

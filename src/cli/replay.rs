@@ -8,69 +8,18 @@ use std::time::Instant;
 use anyhow::{anyhow, Context};
 
 use bagger::core::gate::{build_gate, GateConfig, GateKind};
-use bagger::core::learner::{Learner, LearnerConfig};
+use bagger::core::learner::Learner;
 use bagger::core::model::Model;
 use bagger::record::{BagWriter, TopicQos};
-use bagger::replay::bag::{BagOptions, JointField, MsgType};
-use bagger::replay::calibrate::conformal_k;
+use bagger::core::calibrate::conformal_k;
 use bagger::replay::engine::Replayed;
 use bagger::replay::steps::Step;
-use bagger::replay::engine::{decision_msg, replay, summarize, NoviceSource};
+use bagger::replay::engine::{decision_msg, misses, replay, summarize, NoviceSource};
 use bagger::replay::load::{dataset_from_steps, held_out, load_bags};
 use bagger::replay::plot::{self, Color, Panel, Series};
 use bagger::replay::sweep::{self, StepEval};
 
-/// Options shared by `replay` and `train`: which topics and types to read.
-#[derive(Debug, Clone, clap::Args)]
-pub struct TopicArgs {
-    /// Observation topic (bagger_msgs/Observation, std_msgs/Float64MultiArray or
-    /// sensor_msgs/JointState). A relative name also matches a namespaced one.
-    #[arg(long, default_value = "observation")]
-    pub observation_topic: String,
-    /// Novice command topic.
-    #[arg(long, default_value = "novice/command")]
-    pub novice_topic: String,
-    /// Expert command topic.
-    #[arg(long, default_value = "expert/command")]
-    pub expert_topic: String,
-    /// The arbiter's queries topic (bagger_msgs/QueriedSample).
-    #[arg(long, default_value = "queries")]
-    pub queries_topic: String,
-    /// The arbiter's decisions topic (bagger_msgs/Decision), compared with the replay.
-    #[arg(long, default_value = "decision")]
-    pub decisions_topic: String,
-    /// Observation type, for channels without a schema (else it must match the schema).
-    #[arg(long)]
-    pub observation_type: Option<MsgType>,
-    #[arg(long)]
-    pub novice_type: Option<MsgType>,
-    #[arg(long)]
-    pub expert_type: Option<MsgType>,
-    /// JointState fields read as the vector, in order.
-    #[arg(long, value_delimiter = ',', default_value = "position")]
-    pub joint_fields: Vec<JointField>,
-    /// How long after an observation a command may come and still answer it, when steps are
-    /// matched by time (bags without episode/step fields).
-    #[arg(long, default_value_t = 50.0)]
-    pub match_tolerance_ms: f64,
-}
-
-impl TopicArgs {
-    pub fn bag_options(&self) -> BagOptions {
-        BagOptions {
-            observation_topic: self.observation_topic.clone(),
-            novice_topic: self.novice_topic.clone(),
-            expert_topic: self.expert_topic.clone(),
-            queries_topic: self.queries_topic.clone(),
-            decisions_topic: self.decisions_topic.clone(),
-            observation_type: self.observation_type,
-            novice_type: self.novice_type,
-            expert_type: self.expert_type,
-            joint_fields: self.joint_fields.clone(),
-            match_tolerance_ns: (self.match_tolerance_ms.max(0.0) * 1e6) as u64,
-        }
-    }
-}
+use super::{exit_on_error, learner_config, progress_bar, spinner, TopicArgs};
 
 /// Options of `bagger replay`.
 #[derive(Debug, clap::Args)]
@@ -115,8 +64,8 @@ pub struct Args {
     /// Calibrate k (split conformal) for a miss rate of at most this.
     #[arg(long)]
     pub target_miss_rate: Option<f64>,
-    /// With a model trained on the fly: the fraction of labelled steps held out of training
-    /// for calibration.
+    /// With a model trained on the fly: the fraction of labelled steps held out of training,
+    /// for the held-out miss rate and for calibration.
     #[arg(long, default_value_t = 0.3)]
     pub calibration_fraction: f64,
     /// Learner settings (YAML or JSON of core::learner::LearnerConfig) for on-the-fly training.
@@ -127,70 +76,11 @@ pub struct Args {
     pub quiet: bool,
 }
 
-pub fn learner_config(path: &Option<PathBuf>) -> anyhow::Result<LearnerConfig> {
-    match path {
-        None => Ok(LearnerConfig::default()),
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("{}", p.display()))?;
-            serde_yaml::from_str(&text).map_err(|e| anyhow!("{}: {e}", p.display()))
-        }
-    }
-}
-
-pub fn progress_bar(len: u64, quiet: bool, what: &str) -> indicatif::ProgressBar {
-    if quiet {
-        return indicatif::ProgressBar::hidden();
-    }
-    let pb = indicatif::ProgressBar::new(len);
-    let style = indicatif::ProgressStyle::with_template(
-        "{msg} [{bar:40}] {human_pos}/{human_len} {rate} ETA {eta}",
-    )
-    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-    .with_key(
-        "rate",
-        |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
-            let _ = write!(w, "{:.0}/s", s.per_sec());
-        },
-    )
-    .progress_chars("=> ");
-    pb.set_style(style);
-    pb.set_message(what.to_owned());
-    pb
-}
-
-/// A spinner on stderr (hidden with `quiet` or when stderr is not a terminal).
-pub fn spinner(quiet: bool, msg: String) -> indicatif::ProgressBar {
-    if quiet {
-        return indicatif::ProgressBar::hidden();
-    }
-    let sp = indicatif::ProgressBar::new_spinner();
-    sp.set_message(msg);
-    sp.enable_steady_tick(std::time::Duration::from_millis(120));
-    sp
-}
-
 /// Errors of this command print as one line on stderr, `error: FILE: what is wrong`, and exit
 /// with status 1, whatever RUST_BACKTRACE says (the library errors carry their causes in their
 /// message).
 pub fn run(args: Args) -> anyhow::Result<()> {
     exit_on_error(run_inner(args))
-}
-
-/// Prints `error: <one line>` and exits 1 on error.
-pub fn exit_on_error(r: anyhow::Result<()>) -> anyhow::Result<()> {
-    if let Err(e) = r {
-        eprintln!("error: {}", one_line(&e));
-        std::process::exit(1);
-    }
-    Ok(())
-}
-
-fn one_line(e: &anyhow::Error) -> String {
-    e.chain()
-        .map(|c| c.to_string())
-        .collect::<Vec<_>>()
-        .join(": ")
-        .replace('\n', " ")
 }
 
 fn run_inner(args: Args) -> anyhow::Result<()> {
@@ -208,17 +98,13 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
         return Err(anyhow!("the bags hold no steps"));
     }
 
-    // The model: a file, or trained now on the labelled steps not held out for calibration.
-    let calibrate = args.target_miss_rate.is_some();
+    // The model: a file, or trained now on the labelled steps not held out (the held-out ones
+    // give the miss rate the replay reports, and calibrate k).
     let trained_here = args.model.is_none();
     let model: Model = match &args.model {
         Some(p) => Model::load(p).map_err(|e| anyhow!("{}: {e}", p.display()))?,
         None => {
-            let frac = if calibrate {
-                args.calibration_fraction
-            } else {
-                0.0
-            };
+            let frac = args.calibration_fraction;
             let (data, skipped) = dataset_from_steps(&loaded.steps, |s| {
                 !held_out(args.seed, s.episode, s.step, frac)
             });
@@ -315,9 +201,40 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
         summary.expert,
         summary.fallback
     );
+    // A model trained here has seen most labelled steps: the figure over them all is in-sample;
+    // the held-out steps give the replay's miss rate.
+    let held = trained_here.then(|| {
+        misses(
+            loaded
+                .steps
+                .iter()
+                .zip(&replayed)
+                .filter(|(s, _)| held_out(args.seed, s.episode, s.step, args.calibration_fraction))
+                .map(|(_, r)| r),
+        )
+    });
+    if let Some((labelled, missed)) = held {
+        if labelled > 0 {
+            println!(
+                "held-out miss rate {:.3}% ({missed} of {labelled} labelled steps held out of training)",
+                100.0 * missed as f64 / labelled as f64
+            );
+        } else {
+            println!(
+                "held-out miss rate: n/a (no labelled step held out of training; --calibration-fraction {})",
+                args.calibration_fraction
+            );
+        }
+    }
+    let in_sample = if trained_here {
+        "; in-sample: the model was trained on most of them"
+    } else {
+        ""
+    };
     match summary.miss_rate {
         Some(m) => println!(
-            "miss rate {:.3}% ({} of {} labelled steps{})",
+            "{}miss rate {:.3}% ({} of {} labelled steps{}{in_sample})",
+            if trained_here { "in-sample " } else { "" },
             100.0 * m,
             summary.misses,
             summary.labelled,
@@ -343,6 +260,15 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
     }
 
     let mut report = serde_json::to_value(&summary)?;
+    report["miss_rate_in_sample"] = serde_json::json!(trained_here);
+    if let Some((labelled, missed)) = held {
+        report["held_out"] = serde_json::json!({
+            "fraction": args.calibration_fraction,
+            "labelled": labelled,
+            "misses": missed,
+            "miss_rate": (labelled > 0).then(|| missed as f64 / labelled as f64),
+        });
+    }
     let evals: Vec<StepEval> = replayed.iter().map(|r| r.eval()).collect();
 
     // Calibration on held-out labelled steps.

@@ -14,7 +14,7 @@ use anyhow::anyhow;
 use bagger::core::learner::Learner;
 use bagger::replay::load::{load_bags, training_set};
 
-use super::replay::{learner_config, spinner, TopicArgs};
+use super::{exit_on_error, learner_config, spinner, TopicArgs};
 
 /// Options of `bagger train`.
 #[derive(Debug, clap::Args)]
@@ -39,7 +39,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    super::replay::exit_on_error(run_inner(args))
+    exit_on_error(run_inner(args))
 }
 
 fn run_inner(args: Args) -> anyhow::Result<()> {

@@ -152,10 +152,16 @@ impl GateDecision {
     }
 }
 
-/// A gating rule.
+/// A gating rule. The gate owns its threshold: [`Gate::tau`] is what callers report for steps
+/// the gate did not decide.
 pub trait Gate: Send + Sync {
     fn name(&self) -> &'static str;
     fn decide(&self, model: Option<&Model>, input: &StepInput) -> GateDecision;
+    /// The error bound the gate compares against; NaN for gates without one (as in their
+    /// decisions).
+    fn tau(&self) -> f64 {
+        f64::NAN
+    }
 }
 
 /// BAgger: the novice acts iff `mu + k sigma <= tau`.
@@ -180,6 +186,10 @@ impl BaggerGate {
 impl Gate for BaggerGate {
     fn name(&self) -> &'static str {
         "bagger"
+    }
+
+    fn tau(&self) -> f64 {
+        self.tau
     }
 
     fn decide(&self, model: Option<&Model>, input: &StepInput) -> GateDecision {
@@ -215,6 +225,35 @@ impl Gate for BaggerGate {
             return with(Actor::Expert, q, Reason::NoviceMissing);
         }
         with(Actor::Novice, false, Reason::UcbWithinTau)
+    }
+}
+
+/// Which DAgger schedule a [`GateConfig`] asks for (the `dagger_beta_schedule` parameter); its
+/// numbers are `beta_episodes` / `beta_p`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BetaScheduleKind {
+    Linear,
+    Exponential,
+}
+
+impl BetaScheduleKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            BetaScheduleKind::Linear => "linear",
+            BetaScheduleKind::Exponential => "exponential",
+        }
+    }
+}
+
+impl std::str::FromStr for BetaScheduleKind {
+    type Err = GateError;
+    fn from_str(s: &str) -> Result<Self, GateError> {
+        match s {
+            "linear" => Ok(BetaScheduleKind::Linear),
+            "exponential" => Ok(BetaScheduleKind::Exponential),
+            other => Err(GateError::UnknownBetaSchedule(other.to_owned())),
+        }
     }
 }
 
@@ -382,8 +421,8 @@ pub struct GateConfig {
     pub tau: f64,
     pub k: f64,
     pub seed: u64,
-    /// DAgger schedule: "linear" or "exponential".
-    pub beta_schedule: String,
+    /// DAgger schedule.
+    pub beta_schedule: BetaScheduleKind,
     /// Linear: beta reaches 0 at this episode.
     pub beta_episodes: u32,
     /// Exponential: beta_i = beta_p^i.
@@ -400,7 +439,7 @@ impl Default for GateConfig {
             tau: 0.15,
             k: 2.0,
             seed: 0,
-            beta_schedule: "exponential".into(),
+            beta_schedule: BetaScheduleKind::Exponential,
             beta_episodes: 50,
             beta_p: 0.9,
             safe_threshold: 0.5,
@@ -414,6 +453,8 @@ impl Default for GateConfig {
 pub enum GateError {
     #[error("unknown gate {0:?} (bagger, dagger, safe_dagger, expert_only, novice_only)")]
     UnknownGate(String),
+    #[error("unknown dagger_beta_schedule {0:?} (linear, exponential)")]
+    UnknownBetaSchedule(String),
     #[error("invalid {name}: {value}")]
     Invalid { name: &'static str, value: String },
 }
@@ -436,17 +477,16 @@ pub fn build_gate(cfg: &GateConfig) -> Result<Box<dyn Gate>, GateError> {
             })
         }
         GateKind::Dagger => {
-            let schedule = match cfg.beta_schedule.as_str() {
-                "linear" => BetaSchedule::Linear {
+            let schedule = match cfg.beta_schedule {
+                BetaScheduleKind::Linear => BetaSchedule::Linear {
                     episodes: cfg.beta_episodes,
                 },
-                "exponential" => {
+                BetaScheduleKind::Exponential => {
                     if !(0.0..=1.0).contains(&cfg.beta_p) {
                         return bad("beta_p", cfg.beta_p.to_string());
                     }
                     BetaSchedule::Exponential { p: cfg.beta_p }
                 }
-                other => return bad("beta_schedule", other.to_string()),
             };
             Box::new(DaggerGate {
                 schedule,
@@ -466,4 +506,41 @@ pub fn build_gate(cfg: &GateConfig) -> Result<Box<dyn Gate>, GateError> {
         }),
         GateKind::NoviceOnly => Box::new(NoviceOnly),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_gate_owns_tau() {
+        let g = build_gate(&GateConfig {
+            tau: 0.3,
+            ..GateConfig::default()
+        })
+        .unwrap();
+        assert_eq!(g.tau(), 0.3);
+        for gate in [GateKind::Dagger, GateKind::ExpertOnly, GateKind::NoviceOnly] {
+            let g = build_gate(&GateConfig {
+                gate,
+                tau: 0.3,
+                ..GateConfig::default()
+            })
+            .unwrap();
+            assert!(g.tau().is_nan(), "{}", g.name());
+        }
+    }
+
+    #[test]
+    fn beta_schedule_parses_to_its_enum() {
+        assert_eq!("linear".parse(), Ok(BetaScheduleKind::Linear));
+        assert_eq!("exponential".parse(), Ok(BetaScheduleKind::Exponential));
+        assert_eq!(
+            "cubic".parse::<BetaScheduleKind>(),
+            Err(GateError::UnknownBetaSchedule("cubic".into()))
+        );
+        let c: GateConfig = serde_json::from_str(r#"{"beta_schedule": "linear"}"#).unwrap();
+        assert_eq!(c.beta_schedule, BetaScheduleKind::Linear);
+        assert!(serde_json::from_str::<GateConfig>(r#"{"beta_schedule": "cubic"}"#).is_err());
+    }
 }

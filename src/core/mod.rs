@@ -9,11 +9,15 @@
 //! - [`safety`]: SafeDAgger's classifier.
 //! - [`gate`]: BAgger, DAgger, SafeDAgger, expert-only, novice-only.
 //! - [`learner`]: retraining between episodes.
+//! - [`calibrate`]: split-conformal `k` for a target miss rate.
+//! - [`kmode`]: the k controller: fixed `k`, or split-conformal `k` after every retrain.
 //! - [`linalg`]: blocked Cholesky, triangular solves and inverses for the GPs.
 //! - [`model`]: versioned models and their safetensors files.
 
+pub mod calibrate;
 pub mod dataset;
 pub mod gate;
+pub mod kmode;
 pub mod learner;
 pub mod linalg;
 pub mod model;

@@ -241,6 +241,21 @@ pub struct Summary {
     pub first_difference: Option<String>,
 }
 
+/// `(labelled, misses)` over `replayed`: the steps whose error is known, and those of them
+/// where the novice acted although its error was over tau.
+pub fn misses<'a>(replayed: impl IntoIterator<Item = &'a Replayed>) -> (usize, usize) {
+    let (mut labelled, mut missed) = (0, 0);
+    for r in replayed {
+        if let Some(e) = r.error {
+            labelled += 1;
+            if r.source == Source::Novice && e > r.decision.tau {
+                missed += 1;
+            }
+        }
+    }
+    (labelled, missed)
+}
+
 /// Counts a replay. `recorded` are Decision messages read from the bags.
 pub fn summarize(
     gate: &dyn Gate,
@@ -279,13 +294,8 @@ pub fn summarize(
             Source::Expert => s.expert += 1,
             Source::Fallback | Source::Refused => s.fallback += 1,
         }
-        if let Some(e) = r.error {
-            s.labelled += 1;
-            if r.source == Source::Novice && e > r.decision.tau {
-                s.misses += 1;
-            }
-        }
     }
+    (s.labelled, s.misses) = misses(replayed);
     if s.steps > 0 {
         s.query_rate = s.queries as f64 / s.steps as f64;
     }

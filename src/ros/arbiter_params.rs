@@ -448,14 +448,17 @@ impl Settings {
             p.f64("target_miss_rate")?,
             p.f64("calibration_fraction")?,
         )
-        .map_err(|e| bad("k_mode", e))?;
+        .map_err(|e| bad("k_mode", e.to_string()))?;
         let gate_s = p.string("gate")?;
         let gate = GateConfig {
             gate: gate_s.parse().map_err(|e| bad("gate", format!("{e}")))?,
             tau,
             k,
             seed,
-            beta_schedule: p.string("dagger_beta_schedule")?,
+            beta_schedule: p
+                .string("dagger_beta_schedule")?
+                .parse()
+                .map_err(|e: crate::core::gate::GateError| bad("dagger_beta_schedule", e.to_string()))?,
             beta_episodes: u32::try_from(p.usize("dagger_beta_episodes")?)
                 .map_err(|e| bad("dagger_beta_episodes", e.to_string()))?,
             beta_p: p.f64("dagger_beta_p")?,

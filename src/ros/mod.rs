@@ -35,7 +35,7 @@ pub enum RosError {
     #[error("ROS_DOMAIN_ID={0:?} is not a domain id (0..=232)")]
     DomainId(String),
     #[error("ROS 2 / DDS: {0}")]
-    Dds(String),
+    Dds(#[from] DdsError),
     #[error("invalid name {0}")]
     Name(String),
     #[error("configuration: {0}")]
@@ -46,9 +46,31 @@ pub enum RosError {
     Model(String),
 }
 
+/// A ROS 2 entity (context, node, topic, endpoint, spinner) ros2-client could not create.
+/// Shown with the library's `Debug` form, which names the DDS cause (its `Display` drops it).
+#[derive(Debug, Error)]
+pub enum DdsError {
+    #[error("{0:?}")]
+    Create(ros2_client::CreateError),
+    #[error("{0:?}")]
+    Node(ros2_client::NodeCreateError),
+}
+
+impl From<ros2_client::CreateError> for DdsError {
+    fn from(e: ros2_client::CreateError) -> DdsError {
+        DdsError::Create(e)
+    }
+}
+
+impl From<ros2_client::NodeCreateError> for DdsError {
+    fn from(e: ros2_client::NodeCreateError) -> DdsError {
+        DdsError::Node(e)
+    }
+}
+
 impl RosError {
-    fn dds(e: impl std::fmt::Debug) -> RosError {
-        RosError::Dds(format!("{e:?}"))
+    fn dds(e: impl Into<DdsError>) -> RosError {
+        RosError::Dds(e.into())
     }
 }
 
