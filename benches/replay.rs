@@ -24,8 +24,8 @@ use bagger::core::rng::step_key;
 use bagger::msgs::{Command, Header, Observation, RosMessage, Time};
 use bagger::record::{encode as encode_cdr, schema_text as ros2msg_schema};
 use bagger::replay::bag::{read_roles_bytes, BagOptions};
-use bagger::replay::steps::{assemble_steps, Step};
 use bagger::replay::engine::{replay, NoviceSource};
+use bagger::replay::steps::{assemble_steps, Step};
 
 const N: usize = 20_000;
 

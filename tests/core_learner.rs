@@ -417,7 +417,9 @@ fn gates_decide_with_reasons() {
     .unwrap();
     assert_eq!(g.name(), "dagger");
     // An unknown schedule is refused where the string is parsed.
-    assert!("cubic".parse::<bagger::core::gate::BetaScheduleKind>().is_err());
+    assert!("cubic"
+        .parse::<bagger::core::gate::BetaScheduleKind>()
+        .is_err());
     assert!(build_gate(&GateConfig {
         tau: f64::NAN,
         ..GateConfig::default()

@@ -3,7 +3,9 @@
 mod replay_support;
 
 use bagger::msgs::{Command, Float64MultiArray, JointState, Observation};
-use bagger::replay::bag::{read_roles, read_roles_bytes, BagError, BagOptions, JointField, MsgType};
+use bagger::replay::bag::{
+    read_roles, read_roles_bytes, BagError, BagOptions, JointField, MsgType,
+};
 use bagger::replay::steps::assemble_steps;
 use replay_support::*;
 

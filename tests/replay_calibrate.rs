@@ -124,9 +124,9 @@ fn calibrated_gate_bounds_the_miss_rate_at_every_tau() {
 
 #[test]
 fn calibrate_a_trained_model_on_held_out_pairs() {
+    use bagger::core::calibrate::calibrate_on_dataset;
     use bagger::core::dataset::Dataset;
     use bagger::core::learner::{Learner, LearnerConfig};
-    use bagger::core::calibrate::calibrate_on_dataset;
     let pair = |i: usize| {
         let s: Vec<f64> = (0..11)
             .map(|j| ((i * 11 + j) as f64 * 0.61).sin())

@@ -9,8 +9,8 @@ use bagger::core::learner::{Learner, LearnerConfig};
 use bagger::core::model::Model;
 use bagger::msgs::Source;
 use bagger::replay::bag::{read_roles_bytes, BagOptions};
-use bagger::replay::steps::{assemble_steps, Step};
 use bagger::replay::engine::{decision_msg, replay, same_decision, summarize, NoviceSource};
+use bagger::replay::steps::{assemble_steps, Step};
 use bagger::replay::sweep;
 use replay_support::*;
 

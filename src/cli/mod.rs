@@ -151,4 +151,3 @@ fn one_line(e: &anyhow::Error) -> String {
         .join(": ")
         .replace('\n', " ")
 }
-

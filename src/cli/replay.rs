@@ -7,16 +7,16 @@ use std::time::Instant;
 
 use anyhow::{anyhow, Context};
 
+use bagger::core::calibrate::conformal_k;
 use bagger::core::gate::{build_gate, GateConfig, GateKind};
 use bagger::core::learner::Learner;
 use bagger::core::model::Model;
 use bagger::record::{BagWriter, TopicQos};
-use bagger::core::calibrate::conformal_k;
 use bagger::replay::engine::Replayed;
-use bagger::replay::steps::Step;
 use bagger::replay::engine::{decision_msg, misses, replay, summarize, NoviceSource};
 use bagger::replay::load::{dataset_from_steps, held_out, load_bags};
 use bagger::replay::plot::{self, Color, Panel, Series};
+use bagger::replay::steps::Step;
 use bagger::replay::sweep::{self, StepEval};
 
 use super::{exit_on_error, learner_config, progress_bar, spinner, TopicArgs};

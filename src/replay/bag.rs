@@ -33,8 +33,8 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use crate::record::{self, decode, CdrError, Damage, FileState, RecordError};
 use crate::msgs::{Command, Decision, Float64MultiArray, JointState, Observation, QueriedSample};
+use crate::record::{self, decode, CdrError, Damage, FileState, RecordError};
 
 /// A fault in one bag. `Display` is one line that starts with the file name.
 #[derive(Debug, thiserror::Error)]
@@ -442,8 +442,9 @@ pub fn read_roles_bytes(path: &str, buf: &[u8], opts: &BagOptions) -> Result<Bag
     if buf.is_empty() {
         return Err(BagError::EmptyFile { path: path_s });
     }
-    let scan =
-        record::scan_bytes(buf, false).map_err(|_| BagError::NotMcap { path: path_s.clone() })?;
+    let scan = record::scan_bytes(buf, false).map_err(|_| BagError::NotMcap {
+        path: path_s.clone(),
+    })?;
     let messages = scan.messages.len();
     // A walk stopped by damage does not reach the data end; the file's own end tells a damaged
     // file (an error) from one cut off by a crash (read up to the cut).

@@ -309,7 +309,10 @@ pub fn summarize(
             by_key.entry((st.episode, st.step)).or_insert(i);
         }
         // A REFUSED Decision answers an observation the arbiter refused, not a step.
-        for d in recorded.iter().filter(|d| d.source != Source::Refused.code()) {
+        for d in recorded
+            .iter()
+            .filter(|d| d.source != Source::Refused.code())
+        {
             let Some(&i) = by_key.get(&(d.episode, d.step)) else {
                 continue;
             };

@@ -455,10 +455,9 @@ impl Settings {
             tau,
             k,
             seed,
-            beta_schedule: p
-                .string("dagger_beta_schedule")?
-                .parse()
-                .map_err(|e: crate::core::gate::GateError| bad("dagger_beta_schedule", e.to_string()))?,
+            beta_schedule: p.string("dagger_beta_schedule")?.parse().map_err(
+                |e: crate::core::gate::GateError| bad("dagger_beta_schedule", e.to_string()),
+            )?,
             beta_episodes: u32::try_from(p.usize("dagger_beta_episodes")?)
                 .map_err(|e| bad("dagger_beta_episodes", e.to_string()))?,
             beta_p: p.f64("dagger_beta_p")?,
