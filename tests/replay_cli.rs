@@ -153,6 +153,25 @@ fn on_the_fly_model_and_truncated_bag() {
         "{err}"
     );
     assert!(text(&o.stdout).contains("trained") || err.contains("trained"));
+    // The model saw most labelled steps: the replay's figure is the held-out one, and the one
+    // over every step says it is in-sample.
+    let stdout = text(&o.stdout);
+    assert!(stdout.contains("held-out miss rate "), "{stdout}");
+    assert!(
+        stdout.contains("in-sample: the model was trained on "),
+        "{stdout}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["miss_rate_in_sample"], true);
+    let held = summary["held_out"]["labelled"].as_u64().unwrap();
+    let labelled = summary["labelled"].as_u64().unwrap();
+    // About the 0.3 held out of the labelled steps, and never all of them.
+    assert!(held > 0 && held < labelled, "{held} of {labelled}");
+    assert!(
+        (held as f64 / labelled as f64 - 0.3).abs() < 0.1,
+        "{held} of {labelled}"
+    );
 }
 
 #[test]

@@ -101,6 +101,7 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
     // The model: a file, or trained now on the labelled steps not held out (the held-out ones
     // give the miss rate the replay reports, and calibrate k).
     let trained_here = args.model.is_none();
+    let mut trained_on = 0usize;
     let model: Model = match &args.model {
         Some(p) => Model::load(p).map_err(|e| anyhow!("{}: {e}", p.display()))?,
         None => {
@@ -131,6 +132,7 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
                 rep.novice_val_loss,
                 rep.error_mean
             );
+            trained_on = rep.samples;
             m
         }
     };
@@ -227,14 +229,13 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
         }
     }
     let in_sample = if trained_here {
-        "; in-sample: the model was trained on most of them"
+        format!("; in-sample: the model was trained on {trained_on} of them")
     } else {
-        ""
+        String::new()
     };
     match summary.miss_rate {
         Some(m) => println!(
-            "{}miss rate {:.3}% ({} of {} labelled steps{}{in_sample})",
-            if trained_here { "in-sample " } else { "" },
+            "miss rate {:.3}% ({} of {} labelled steps{}{in_sample})",
             100.0 * m,
             summary.misses,
             summary.labelled,
@@ -297,13 +298,18 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
         );
         let r = sweep::row(&evals, args.tau, c.k);
         println!(
-            "at tau {} with k {:.4}: query rate {:.2}%, miss rate {}",
+            "at tau {} with k {:.4}: query rate {:.2}%, miss rate {}{}",
             args.tau,
             c.k,
             100.0 * r.query_rate,
             r.miss_rate
                 .map(|m| format!("{:.3}%", 100.0 * m))
-                .unwrap_or_else(|| "n/a".into())
+                .unwrap_or_else(|| "n/a".into()),
+            if trained_here {
+                " (over every step: in-sample)"
+            } else {
+                ""
+            }
         );
         report["calibration"] = serde_json::json!({
             "k": c.k, "alpha": c.alpha, "n": c.n, "rank": c.rank, "skipped": c.skipped,
