@@ -96,8 +96,6 @@ pub struct ArbiterConfig {
     pub mode: Mode,
     /// Seed of the per-step keys (dropout masks, DAgger's coin).
     pub seed: u64,
-    /// The gate's threshold, reported in decisions the gate did not make.
-    pub tau: f64,
     /// Commands kept while waiting for their observation, per source.
     pub early_buffer: usize,
     /// Real time: the latest a step is decided after its observation arrived (one control
@@ -298,10 +296,10 @@ impl Arbiter {
         self.model.as_ref().map_or(0, |m| m.version)
     }
 
-    /// Replaces the gate (e.g. after tau or k changed at run time).
-    pub fn set_gate(&mut self, gate: Box<dyn Gate>, tau: f64) {
+    /// Replaces the gate (e.g. after tau or k changed at run time). The gate owns tau: decisions
+    /// the gate did not make report [`Gate::tau`].
+    pub fn set_gate(&mut self, gate: Box<dyn Gate>) {
         self.gate = gate;
-        self.cfg.tau = tau;
     }
 
     /// The step being decided, if any.
@@ -489,7 +487,7 @@ impl Arbiter {
                 mu: f64::NAN,
                 sigma: f64::NAN,
                 ucb: f64::NAN,
-                tau: self.cfg.tau,
+                tau: self.gate.tau(),
                 reason,
                 query: false,
                 model_version: self.model_version(),
@@ -686,7 +684,7 @@ impl Arbiter {
         let version = p.decided.as_ref().map_or(0, |(_, v)| *v);
         let expert = p.expert.valid();
         let novice = p.novice.valid();
-        let tau = d.as_ref().map_or(self.cfg.tau, |d| d.tau);
+        let tau = d.as_ref().map_or_else(|| self.gate.tau(), |d| d.tau);
         let (mu, sigma, ucb) = d
             .as_ref()
             .map_or((f64::NAN, f64::NAN, f64::NAN), |d| (d.mu, d.sigma, d.ucb));

@@ -30,7 +30,6 @@ fn cfg() -> ArbiterConfig {
         fallback: Fallback::Hold,
         mode: Mode::Lockstep,
         seed: SEED,
-        tau: 0.15,
         early_buffer: 8,
         step_deadline: None,
         step_window: 1000,

@@ -427,7 +427,7 @@ impl ArbiterNode {
             match build_gate(&g) {
                 Ok(gate) => {
                     log::info!("k = {k_new:.4} ({})", self.k_source);
-                    self.arb.set_gate(gate, g.tau);
+                    self.arb.set_gate(gate);
                     self.gate_cfg = g;
                 }
                 Err(e) => log::error!(
@@ -462,7 +462,7 @@ impl ArbiterNode {
         match build_gate(&g) {
             Ok(gate) => {
                 log::info!("{name} = {v:?}: gate rebuilt");
-                self.arb.set_gate(gate, g.tau);
+                self.arb.set_gate(gate);
                 self.gate_cfg = g;
             }
             Err(e) => log::error!("{name} = {v:?} refused by the gate: {e}"),

@@ -480,7 +480,6 @@ impl Settings {
                 fallback,
                 mode,
                 seed,
-                tau,
                 early_buffer: 32,
                 step_deadline: (mode == Mode::Realtime).then_some(step_deadline),
                 step_window,
