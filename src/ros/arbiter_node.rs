@@ -38,10 +38,10 @@ use super::arbiter_params::Settings;
 use super::diagnostics::{self, RecordingState, Snapshot};
 use super::recorder::{Recorder, RecorderTopics};
 use super::RosError;
-use crate::arbiter::kmode::{self, KChoice, KMode};
 use crate::arbiter::{Arbiter, Counters, EpisodeStats, Mode, Outcome};
 use crate::core::dataset::Dataset;
 use crate::core::gate::{build_gate, GateConfig, GateKind};
+use crate::core::kmode::{self, KChoice, KMode};
 use crate::core::learner::Learner;
 use crate::core::model::Model;
 use crate::msgs::{
@@ -427,7 +427,7 @@ impl ArbiterNode {
             match build_gate(&g) {
                 Ok(gate) => {
                     log::info!("k = {k_new:.4} ({})", self.k_source);
-                    self.arb.set_gate(gate, g.tau);
+                    self.arb.set_gate(gate);
                     self.gate_cfg = g;
                 }
                 Err(e) => log::error!(
@@ -462,7 +462,7 @@ impl ArbiterNode {
         match build_gate(&g) {
             Ok(gate) => {
                 log::info!("{name} = {v:?}: gate rebuilt");
-                self.arb.set_gate(gate, g.tau);
+                self.arb.set_gate(gate);
                 self.gate_cfg = g;
             }
             Err(e) => log::error!("{name} = {v:?} refused by the gate: {e}"),

@@ -15,10 +15,10 @@ use ros2_client::ParameterValue;
 use super::args::{NodeIdentity, ParamSource, RosArgs};
 use super::params::{type_name, value_text, Constraint, ParamError, ParamSet, ParamSpec, Range};
 use super::RosError;
-use crate::arbiter::kmode::KMode;
 use crate::arbiter::validate::Bounds;
 use crate::arbiter::{ArbiterConfig, Fallback, Mode};
 use crate::core::gate::{build_gate, GateConfig};
+use crate::core::kmode::KMode;
 use crate::core::learner::LearnerConfig;
 
 /// The longest duration parameter: one hour, in ms.
@@ -448,14 +448,16 @@ impl Settings {
             p.f64("target_miss_rate")?,
             p.f64("calibration_fraction")?,
         )
-        .map_err(|e| bad("k_mode", e))?;
+        .map_err(|e| bad("k_mode", e.to_string()))?;
         let gate_s = p.string("gate")?;
         let gate = GateConfig {
             gate: gate_s.parse().map_err(|e| bad("gate", format!("{e}")))?,
             tau,
             k,
             seed,
-            beta_schedule: p.string("dagger_beta_schedule")?,
+            beta_schedule: p.string("dagger_beta_schedule")?.parse().map_err(
+                |e: crate::core::gate::GateError| bad("dagger_beta_schedule", e.to_string()),
+            )?,
             beta_episodes: u32::try_from(p.usize("dagger_beta_episodes")?)
                 .map_err(|e| bad("dagger_beta_episodes", e.to_string()))?,
             beta_p: p.f64("dagger_beta_p")?,
@@ -478,7 +480,6 @@ impl Settings {
                 fallback,
                 mode,
                 seed,
-                tau,
                 early_buffer: 32,
                 step_deadline: (mode == Mode::Realtime).then_some(step_deadline),
                 step_window,

@@ -1,7 +1,7 @@
 //! The gate's `k` (sigmas in `mu + k sigma <= tau`): fixed, or calibrated after every retrain.
 //!
 //! `k_mode: fixed` uses the `k` parameter (the paper's 2). `k_mode: calibrated` replaces it
-//! after each retrain by the split-conformal `k` of [`crate::replay::calibrate`] for a target
+//! after each retrain by the split-conformal `k` of [`crate::core::calibrate`] for a target
 //! miss rate `alpha` (`target_miss_rate`), clamped at `k >= 0` (a negative `k` would let the
 //! novice act with a bound *below* its predicted error).
 //!
@@ -22,11 +22,11 @@
 //! fixed `k`. Until the calibration part has enough samples (`min_samples(alpha)`, 19 for
 //! `alpha = 0.05`) the fixed `k` stays in use, and the reason is reported.
 
+use crate::core::calibrate::{calibrate_on_dataset, CalibrateError, Calibration};
 use crate::core::dataset::{DataError, Dataset};
 use crate::core::learner::{LearnError, Learner};
 use crate::core::model::Model;
 use crate::core::rng;
-use crate::replay::calibrate::{calibrate_on_dataset, CalibrateError, Calibration};
 
 /// How the gate's `k` is chosen.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -40,28 +40,39 @@ pub enum KMode {
     },
 }
 
+/// Why the `k_mode` parameters do not make a [`KMode`].
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum KModeParamError {
+    #[error("k_mode {0:?}: fixed|calibrated")]
+    UnknownMode(String),
+    #[error("target_miss_rate must be in (0, 1), got {0}")]
+    TargetMissRate(f64),
+    #[error("calibration_fraction must be in (0, 1), got {0}")]
+    CalibrationFraction(f64),
+}
+
 impl KMode {
     /// From the `k_mode`, `target_miss_rate` and `calibration_fraction` parameters.
-    pub fn parse(mode: &str, target_miss_rate: f64, fraction: f64) -> Result<KMode, String> {
+    pub fn parse(
+        mode: &str,
+        target_miss_rate: f64,
+        fraction: f64,
+    ) -> Result<KMode, KModeParamError> {
         match mode {
             "fixed" => Ok(KMode::Fixed),
             "calibrated" => {
                 if !(target_miss_rate > 0.0 && target_miss_rate < 1.0) {
-                    return Err(format!(
-                        "target_miss_rate must be in (0, 1), got {target_miss_rate}"
-                    ));
+                    return Err(KModeParamError::TargetMissRate(target_miss_rate));
                 }
                 if !(fraction > 0.0 && fraction < 1.0) {
-                    return Err(format!(
-                        "calibration_fraction must be in (0, 1), got {fraction}"
-                    ));
+                    return Err(KModeParamError::CalibrationFraction(fraction));
                 }
                 Ok(KMode::Calibrated {
                     target_miss_rate,
                     calibration_fraction: fraction,
                 })
             }
-            other => Err(format!("k_mode {other:?}: fixed|calibrated")),
+            other => Err(KModeParamError::UnknownMode(other.to_owned())),
         }
     }
 
@@ -187,9 +198,18 @@ mod tests {
     fn parse_checks_its_parameters() {
         assert_eq!(KMode::parse("fixed", 7.0, 7.0), Ok(KMode::Fixed));
         assert!(KMode::parse("calibrated", 0.05, 0.2).is_ok());
-        assert!(KMode::parse("calibrated", 0.0, 0.2).is_err());
-        assert!(KMode::parse("calibrated", 0.05, 1.0).is_err());
-        assert!(KMode::parse("conformal", 0.05, 0.2).is_err());
+        assert_eq!(
+            KMode::parse("calibrated", 0.0, 0.2),
+            Err(KModeParamError::TargetMissRate(0.0))
+        );
+        assert_eq!(
+            KMode::parse("calibrated", 0.05, 1.0),
+            Err(KModeParamError::CalibrationFraction(1.0))
+        );
+        assert_eq!(
+            KMode::parse("conformal", 0.05, 0.2),
+            Err(KModeParamError::UnknownMode("conformal".into()))
+        );
     }
 
     #[test]
