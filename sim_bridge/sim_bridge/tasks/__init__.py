@@ -6,9 +6,11 @@ from collections.abc import Callable
 
 from .base import StepResult, Task
 from .hopper import Hopper
+from .pusher import Pusher
 from .reacher import Reacher
+from .safety import SafetyEvents, step_safety
 
-TASKS: dict[str, Callable[[], Task]] = {"reacher": Reacher, "hopper": Hopper}
+TASKS: dict[str, Callable[[], Task]] = {"reacher": Reacher, "hopper": Hopper, "pusher": Pusher}
 
 
 def make_task(name: str) -> Task:
@@ -18,4 +20,6 @@ def make_task(name: str) -> Task:
         raise ValueError(f"unknown task {name!r}; known: {', '.join(sorted(TASKS))}") from None
 
 
-__all__ = ["TASKS", "Hopper", "Reacher", "StepResult", "Task", "make_task"]
+__all__ = [
+    "TASKS", "Hopper", "Pusher", "Reacher", "SafetyEvents", "StepResult", "Task", "make_task", "step_safety",
+]
