@@ -82,6 +82,7 @@ fn contexts() -> Vec<(&'static str, Vec<ParamSource>)> {
         ("defaults", vec![]),
         ("reacher", vec![config("reacher")]),
         ("hopper", vec![config("hopper")]),
+        ("pusher", vec![config("pusher")]),
         (
             "realtime, safe_command",
             vec![
@@ -227,7 +228,7 @@ fn the_issues_values_are_refused_and_good_ones_pass() {
             "{name}:={value}: {err}"
         );
     }
-    for task in ["reacher", "hopper"] {
+    for task in ["reacher", "hopper", "pusher"] {
         let file = root().join("config").join(format!("{task}.yaml"));
         let argv = ["--ros-args", "--params-file", file.to_str().unwrap()];
         let (p, s) = load_settings(&argv).unwrap();

@@ -26,6 +26,17 @@ def _episodes_list(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"expected episode numbers like 0,19, got {text!r}") from None
 
 
+def make_expert(task: str):
+    """The task's expert: experts.make_expert, and the Pusher's Jacobian controller."""
+    if task == "pusher":
+        from .experts.pusher_jacobian import PusherJacobian
+
+        return PusherJacobian()
+    from .experts import make_expert as make
+
+    return make(task)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .tasks import TASKS
 
@@ -72,7 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("eval-expert", help="score the expert offline (no ROS) over seeds")
     v.add_argument("--task", choices=sorted(TASKS), default="reacher")
-    v.add_argument("--seeds", type=int, default=100, help="episodes, seeds 0..N-1 (default 100)")
+    v.add_argument("--seeds", type=int, default=100,
+                   help="episodes, seeds first-seed .. first-seed+N-1 (default 100)")
     v.add_argument("--first-seed", type=int, default=0)
 
     r = sub.add_parser("render", help="render one expert episode offscreen (MUJOCO_GL=egl)")
@@ -134,7 +146,6 @@ def _sim(args: argparse.Namespace, ros_args: list[str]) -> int:
 
 def _expert(args: argparse.Namespace, ros_args: list[str]) -> int:
     from .expert_node import ExpertNode
-    from .experts import make_expert
     from .ros_common import Stop, ros_node
     from .tasks import make_task
 
@@ -155,7 +166,6 @@ def _expert(args: argparse.Namespace, ros_args: list[str]) -> int:
 
 def rollout_expert(task_name: str, seed: int) -> tuple[float, int, float]:
     """One episode of the expert alone: (return, length, final distance or nan)."""
-    from .experts import make_expert
     from .tasks import make_task
 
     task = make_task(task_name)
@@ -187,11 +197,19 @@ def _eval_expert(args: argparse.Namespace) -> int:
           f"mean length {np.mean(lens):.1f}, {1e3 * wall / sum(lens):.3f} ms per step")
     if not np.all(np.isnan(dists)):
         print(f"final distance: max {np.nanmax(dists) * 100:.2f} cm, mean {np.nanmean(dists) * 100:.2f} cm")
+    radius = SUCCESS_RADIUS.get(args.task)
+    if radius is not None:
+        # The last line, in this form (scripts read it): success S of N.
+        print(f"mean return {rets_a.mean():.3f}")
+        print(f"success {int(np.sum(np.array(dists) < radius))} of {args.seeds}")
     return 0
 
 
+# Tasks with a success criterion: the final distance (object to goal) under this (m).
+SUCCESS_RADIUS = {"pusher": 0.05}
+
+
 def _render(args: argparse.Namespace) -> int:
-    from .experts import make_expert
     from .render import OffscreenRenderer, save_frames
     from .tasks import make_task
 

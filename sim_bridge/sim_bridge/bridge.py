@@ -26,9 +26,9 @@ import numpy as np
 from bagger_msgs.msg import ArbiterStatus, Command, Decision, EpisodeEvent, Observation
 from rclpy.node import Node
 
-from .metrics import EpisodeMetrics, MetricsWriter
+from .metrics import EpisodeMetrics, MetricsWriter, SafetyCounts
 from .ros_common import QOS_COMMAND, QOS_DECISION, QOS_EPISODE, QOS_OBSERVATION, QOS_STATUS, Stop
-from .tasks import Task
+from .tasks import Task, step_safety
 
 log = logging.getLogger("sim_bridge")
 
@@ -228,6 +228,7 @@ class SimBridge:
         self._publish_episode(EpisodeEvent.START, e)
         ret, length, terminated = 0.0, 0, False
         late = 0
+        safety = SafetyCounts()
         held = np.zeros(self.task.act_dim)
         period = 1.0 / (self.cfg.rate_hz or 1.0 / self.task.dt)
         next_tick = time.monotonic()
@@ -256,6 +257,7 @@ class SimBridge:
                     action = held
                 held = action
             res = self.task.step(action)
+            safety.add(step_safety(self.task, res))
             obs = res.observation
             ret += res.reward
             length += 1
@@ -312,6 +314,10 @@ class SimBridge:
             missing_commands=sum(1 for k in range(length) if per_step[k] == 0),
             late_commands=late,
             invalid_commands=counts.invalid,
+            joint_limit_hits=safety.joint_limit_hits,
+            arm_contacts=safety.arm_contacts,
+            object_off_table=safety.object_off_table,
+            unsafe=int(safety.unsafe),
             wall_s=time.monotonic() - t0,
         )
 

@@ -7,6 +7,8 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import IO
 
+from .tasks.safety import SafetyEvents
+
 
 @dataclass
 class EpisodeMetrics:
@@ -38,6 +40,14 @@ class EpisodeMetrics:
     missing_commands: int = 0
     late_commands: int = 0
     invalid_commands: int = 0
+    # Safety events (sim_bridge.tasks.safety), summed over the episode's steps: joints past the
+    # end of their range (joint-steps), arm geoms touching the table or the arm (pair-steps),
+    # steps with the object off the table; `unsafe` is 1 when the episode had any of them or
+    # the task terminated itself (Hopper's fall). Zero for Reacher.
+    joint_limit_hits: int = 0
+    arm_contacts: int = 0
+    object_off_table: int = 0
+    unsafe: int = 0
     wall_s: float = 0.0
 
     @property
@@ -46,6 +56,22 @@ class EpisodeMetrics:
 
 
 COLUMNS = [f.name for f in fields(EpisodeMetrics)]
+
+
+@dataclass
+class SafetyCounts:
+    """The safety columns of one episode, added up step by step."""
+
+    joint_limit_hits: int = 0
+    arm_contacts: int = 0
+    object_off_table: int = 0
+    unsafe: bool = False
+
+    def add(self, events: SafetyEvents) -> None:
+        self.joint_limit_hits += events.joint_limit_hits
+        self.arm_contacts += events.arm_contacts
+        self.object_off_table += int(events.object_off_table)
+        self.unsafe = self.unsafe or events.unsafe
 
 
 class MetricsWriter:

@@ -1,0 +1,145 @@
+"""Pusher expert: a scripted Cartesian controller on MuJoCo's Jacobians, torque-capped.
+
+From the observation alone (arm joints and velocities, object and goal positions) on its own copy
+of pusher_v5.xml: forward kinematics at the observed joints, then mj_jacBody of `tips_arm` (the
+wrist's fork: a bar across, two prongs forward; the object fits between the prongs).
+
+The fork is held level with its prongs along the push line d = unit(goal - object) and its bar
+at the object's height. Phases, chosen afresh every step from where the fork is:
+  * approach: to a point `standoff` behind the object on the goal line, lifted by `lift` while
+    still far from that line (so the fork passes over the object, not through it), then down;
+  * push: the bar just behind the object, driven along d towards the point that puts the object
+    on the goal; lateral drift is corrected because d and the point are recomputed each step.
+A 6-D task-space error (position, and orientation as a rotation vector) goes through damped
+least squares to joint velocities (a null-space term keeps the joints off their stops), and a
+joint velocity loop turns them into torques, clipped to +-u_max (the actuators allow 2; the
+reward charges 0.1 |u|^2 per step).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from ..tasks.base import gymnasium_asset
+
+ARM = 7
+OBJECT_RADIUS = 0.05
+BAR_RADIUS = 0.02
+OBJECT_Z = -0.275  # the object slides on the table at this height
+
+
+def _rotvec(r: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix (axis * angle)."""
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, r.reshape(-1))
+    vel = np.zeros(3)
+    mujoco.mju_quat2Vel(vel, quat, 1.0)
+    return vel
+
+
+def _frames(d: np.ndarray) -> list[np.ndarray]:
+    out = []
+    for sx in (1.0, -1.0):
+        for sz in (1.0, -1.0):
+            x = sx * np.array([d[0], d[1], 0.0])
+            z = np.array([0.0, 0.0, sz])
+            out.append(np.column_stack([x, np.cross(z, x), z]))
+    return out
+
+
+@dataclass
+class PusherJacobian:
+    kp_pos: float = 6.0  # task-space gain (1/s): m/s per m of position error
+    kp_rot: float = 3.0  # rad/s per rad of orientation error
+    v_max: float = 0.6  # fingertip speed cap (m/s)
+    kv: float = 1.5  # joint velocity loop (N m per rad/s)
+    u_max: float = 1.0  # torque cap (N m)
+    damping: float = 0.05  # damped least squares
+    standoff: float = 0.12  # approach point behind the object's centre (m)
+    lift: float = 0.1  # approach height above the object while off the line (m)
+    push_speed: float = 0.25  # m/s along the push line
+    w_level: float = 0.5  # weight of keeping the fork level against its position
+    w_yaw: float = 0.3  # weight of pointing the prongs along the push line
+    limit_margin: float = 0.15  # rad: the null-space term pushes joints back inside this
+    name: str = "pusher_jacobian"
+    _model: mujoco.MjModel = field(init=False, repr=False)
+    _data: mujoco.MjData = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._model = mujoco.MjModel.from_xml_path(str(gymnasium_asset("pusher_v5.xml")))
+        self._data = mujoco.MjData(self._model)
+        self._tips = self._model.body("tips_arm").id
+        self._range = self._model.jnt_range[:ARM].copy()
+        self._pushing = False
+
+    def reset(self) -> None:
+        self._pushing = False
+
+    def _target(self, tips: np.ndarray, obj: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(fork position, push direction) for this step."""
+        to_goal = goal[:2] - obj[:2]
+        left = float(np.linalg.norm(to_goal))
+        d = to_goal / left if left > 1e-9 else np.array([0.0, 1.0])
+        contact = OBJECT_RADIUS + BAR_RADIUS
+        rel = tips[:2] - obj[:2]
+        along = float(rel @ d)  # negative: behind the object
+        lateral = float(abs(rel @ np.array([-d[1], d[0]])))
+        height = float(tips[2] - OBJECT_Z)
+        behind = along < -contact + 0.03 and lateral < 0.04 and abs(height) < 0.03
+        if self._pushing and (along > -contact + 0.05 or lateral > 0.07 or along < -contact - 0.08):
+            self._pushing = False
+        if not self._pushing and behind:
+            self._pushing = True
+        if self._pushing:
+            # Bar against the object, moving on towards the point that puts the object on the goal.
+            end = goal[:2] - d * contact
+            ahead = obj[:2] - d * contact + d * min(self.push_speed * 0.2, left)
+            xy = ahead if left > 0.01 else end
+            return np.array([xy[0], xy[1], OBJECT_Z]), d
+        back = obj[:2] - d * self.standoff
+        off_line = float(np.linalg.norm(tips[:2] - back))
+        z = OBJECT_Z + (self.lift if off_line > 0.04 else 0.0)
+        return np.array([back[0], back[1], z]), d
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        o = np.asarray(observation, dtype=np.float64)
+        q, qd = o[:ARM], o[ARM:2 * ARM]
+        tips, obj, goal = o[14:17], o[17:20], o[20:23]
+        m, dat = self._model, self._data
+        dat.qpos[:ARM] = q
+        mujoco.mj_kinematics(m, dat)
+        mujoco.mj_comPos(m, dat)
+        jp = np.zeros((3, m.nv))
+        jr = np.zeros((3, m.nv))
+        mujoco.mj_jacBody(m, dat, jp, jr, self._tips)
+        jac = np.vstack([jp[:, :ARM], jr[:, :ARM]])
+
+        target, d = self._target(tips, obj, goal)
+        # Desired orientation: the fork level (local z vertical) with its bar (local y) across
+        # the push line (local x along +-d). The fork is symmetric: of the four such frames the
+        # one nearest the current orientation is taken.
+        r_now = dat.xmat[self._tips].reshape(3, 3)
+        e_rot = min(
+            (_rotvec(r @ r_now.T) for r in _frames(d)), key=lambda e: float(np.linalg.norm(e))
+        )
+        v = self.kp_pos * (target - dat.xpos[self._tips])
+        speed = float(np.linalg.norm(v))
+        if speed > self.v_max:
+            v *= self.v_max / speed
+        twist = np.concatenate([v, self.kp_rot * e_rot])
+        # Weighted rows: position first, the fork level next, its yaw (prongs along d) last.
+        w = np.array([1.0, 1.0, 1.0, self.w_level, self.w_level, self.w_yaw])
+        jw = w[:, None] * jac
+        jjt = jw @ jw.T + self.damping**2 * np.eye(6)
+        pinv = jw.T @ np.linalg.solve(jjt, np.diag(w))
+        qd_des = pinv @ twist
+        # Null space: back inside the joints' ranges by limit_margin.
+        lo = self._range[:, 0] + self.limit_margin
+        hi = self._range[:, 1] - self.limit_margin
+        push_in = np.where(q < lo, lo - q, 0.0) + np.where(q > hi, hi - q, 0.0)
+        qd_des += (np.eye(ARM) - pinv @ jac) @ (2.0 * push_in)
+        u = self.kv * (qd_des - qd)
+        return np.clip(u, -self.u_max, self.u_max)
