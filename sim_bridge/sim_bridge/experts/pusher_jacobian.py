@@ -94,10 +94,12 @@ class PusherJacobian:
         if not self._pushing and behind:
             self._pushing = True
         if self._pushing:
-            # Bar against the object, moving on towards the point that puts the object on the goal.
-            end = goal[:2] - d * contact
-            ahead = obj[:2] - d * contact + d * min(self.push_speed * 0.2, left)
-            xy = ahead if left > 0.01 else end
+            # On from where the fork is, along d at push_speed (slower in the last 10 cm), and
+            # back onto the line through the object and the goal.
+            normal = np.array([-d[1], d[0]])
+            off = float(rel @ normal)
+            lead = self.push_speed / self.kp_pos * min(1.0, max(left - 0.01, 0.0) / 0.1)
+            xy = tips[:2] + d * lead - normal * off * 0.5
             return np.array([xy[0], xy[1], OBJECT_Z]), d
         back = obj[:2] - d * self.standoff
         off_line = float(np.linalg.norm(tips[:2] - back))
