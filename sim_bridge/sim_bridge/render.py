@@ -26,6 +26,11 @@ class OffscreenRenderer:
             self._cam.elevation = -90.0
             self._cam.distance = 0.9
             self._cam.lookat[:] = (0.0, 0.0, 0.0)
+        elif task.name == "pusher":  # the arm, the object and the goal from above and in front
+            self._cam.elevation = -45.0
+            self._cam.azimuth = 90.0
+            self._cam.distance = 1.8
+            self._cam.lookat[:] = (0.35, -0.25, -0.3)
         elif task.name == "hopper":  # follow the torso from the side
             self._cam.elevation = -10.0
             self._cam.azimuth = 90.0
