@@ -60,7 +60,7 @@ class PusherJacobian:
     damping: float = 0.05  # damped least squares
     standoff: float = 0.12  # approach point behind the object's centre (m)
     lift: float = 0.1  # approach height above the object while off the line (m)
-    push_speed: float = 0.25  # m/s along the push line
+    depth: float = 0.05  # how far the bar is pressed into the object while pushing (m)
     w_level: float = 0.5  # weight of keeping the fork level against its position
     w_yaw: float = 0.3  # weight of pointing the prongs along the push line
     limit_margin: float = 0.15  # rad: the null-space term pushes joints back inside this
@@ -89,17 +89,17 @@ class PusherJacobian:
         lateral = float(abs(rel @ np.array([-d[1], d[0]])))
         height = float(tips[2] - OBJECT_Z)
         behind = along < -contact + 0.03 and lateral < 0.04 and abs(height) < 0.03
-        if self._pushing and (along > -contact + 0.05 or lateral > 0.07 or along < -contact - 0.08):
+        normal = np.array([-d[1], d[0]])
+        off = float(rel @ normal)
+        if self._pushing and (along > -contact + self.depth + 0.02 or abs(off) > 0.05 or along < -contact - 0.06):
             self._pushing = False
         if not self._pushing and behind:
             self._pushing = True
         if self._pushing:
-            # On from where the fork is, along d at push_speed (slower in the last 10 cm), and
-            # back onto the line through the object and the goal.
-            normal = np.array([-d[1], d[0]])
-            off = float(rel @ normal)
-            lead = self.push_speed / self.kp_pos * min(1.0, max(left - 0.01, 0.0) / 0.1)
-            xy = tips[:2] + d * lead - normal * off * 0.5
+            # The bar pressed `depth` into the object (the contact is soft: the push force grows
+            # with the overlap), on the line through the object and the goal; less near the goal.
+            depth = self.depth * min(1.0, max(left - 0.005, 0.0) / 0.05)
+            xy = obj[:2] - d * (contact - depth)
             return np.array([xy[0], xy[1], OBJECT_Z]), d
         back = obj[:2] - d * self.standoff
         off_line = float(np.linalg.norm(tips[:2] - back))

@@ -32,7 +32,7 @@ class Pusher:
     reward_near_weight = 0.5
     reward_dist_weight = 1.0
     reward_control_weight = 0.1
-    success_radius = 0.05  # object within this of the goal at the end = success (m)
+    success_radius = 0.05  # object within this of the goal on the table at the end = success (m)
     # A joint counts as at its limit when it is this far past the end of its range (rad). The
     # limits are soft (about 7e-4 rad past the stop per N m pressing on it), and the elbow and
     # wrist flex start at exactly their upper end (0): resting there drifts < 2e-5 past it.
@@ -83,8 +83,10 @@ class Pusher:
         )
 
     def distance(self) -> float:
-        """Object-to-goal distance (m), as in the reward."""
-        return float(np.linalg.norm(self.data.xpos[self._object] - self.data.xpos[self._goal]))
+        """Object-to-goal distance on the table (m): the success measure. The reward's distance
+        is 3-D and includes the constant 4.8 cm between the object's centre (z -0.275) and
+        the goal disc (z -0.323): within 5 cm in 3-D would mean within 1.4 cm on the table."""
+        return float(np.linalg.norm((self.data.xpos[self._object] - self.data.xpos[self._goal])[:2]))
 
     def success(self) -> bool:
         return self.distance() < self.success_radius
