@@ -28,7 +28,8 @@ from ..tasks.base import gymnasium_asset
 ARM = 7
 OBJECT_RADIUS = 0.05
 BAR_RADIUS = 0.02
-OBJECT_Z = -0.275  # the object slides on the table at this height
+OBJECT_Z = -0.275  # the object slides on the table at this height (its centre)
+FORK_Z = -0.26  # the fork pushes this high: in the object's band, the forearm clear of the table
 
 
 def _rotvec(r: np.ndarray) -> np.ndarray:
@@ -41,28 +42,31 @@ def _rotvec(r: np.ndarray) -> np.ndarray:
 
 
 def _frames(d: np.ndarray) -> list[np.ndarray]:
+    """The two level frames with local x along d (local z up or down)."""
     out = []
-    for sx in (1.0, -1.0):
-        for sz in (1.0, -1.0):
-            x = sx * np.array([d[0], d[1], 0.0])
-            z = np.array([0.0, 0.0, sz])
-            out.append(np.column_stack([x, np.cross(z, x), z]))
+    for sz in (1.0, -1.0):
+        x = np.array([d[0], d[1], 0.0])
+        z = np.array([0.0, 0.0, sz])
+        out.append(np.column_stack([x, np.cross(z, x), z]))
     return out
 
 
 @dataclass
 class PusherJacobian:
-    kp_pos: float = 6.0  # task-space gain (1/s): m/s per m of position error
+    kp_pos: float = 10.0  # task-space gain (1/s): m/s per m of position error
     kp_rot: float = 3.0  # rad/s per rad of orientation error
-    v_max: float = 0.6  # fingertip speed cap (m/s)
-    kv: float = 1.5  # joint velocity loop (N m per rad/s)
-    u_max: float = 1.0  # torque cap (N m)
+    v_max: float = 1.0  # fingertip speed cap (m/s)
+    kv: float = 0.5  # joint velocity loop: fraction of the velocity error closed per control step
+    u_max: float = 2.0  # torque cap (N m)
     damping: float = 0.05  # damped least squares
-    standoff: float = 0.12  # approach point behind the object's centre (m)
-    lift: float = 0.1  # approach height above the object while off the line (m)
+    standoff: float = 0.09  # approach point behind the object's centre (m)
+    lift: float = 0.08  # approach height above the object while off the line (m)
     depth: float = 0.05  # how far the bar is pressed into the object while pushing (m)
     w_level: float = 0.5  # weight of keeping the fork level against its position
-    w_yaw: float = 0.3  # weight of pointing the prongs along the push line
+    w_yaw: float = 0.0  # weight of pointing the prongs along the push line
+    pusher: str = "prong"  # what touches the object: "prong" (a prong's tip) or "bar" (its middle)
+    elbow_min: float = -0.2  # lowest elbow height (m): the table is at -0.325, the elbow's radius 0.06
+    w_elbow: float = 3.0
     limit_margin: float = 0.15  # rad: the null-space term pushes joints back inside this
     name: str = "pusher_jacobian"
     _model: mujoco.MjModel = field(init=False, repr=False)
@@ -72,6 +76,11 @@ class PusherJacobian:
         self._model = mujoco.MjModel.from_xml_path(str(gymnasium_asset("pusher_v5.xml")))
         self._data = mujoco.MjData(self._model)
         self._tips = self._model.body("tips_arm").id
+        self._elbow = self._model.body("r_elbow_flex_link").id
+        self._prong_tips = (self._model.geom("tip_arml").id, self._model.geom("tip_armr").id)
+        self._joint_damping = self._model.dof_damping[:ARM].copy()
+        self._period = self._model.opt.timestep * 5  # Pusher-v5's control period
+        self._mass = np.zeros((self._model.nv, self._model.nv))
         self._range = self._model.jnt_range[:ARM].copy()
         self._pushing = False
 
@@ -87,7 +96,7 @@ class PusherJacobian:
         rel = tips[:2] - obj[:2]
         along = float(rel @ d)  # negative: behind the object
         lateral = float(abs(rel @ np.array([-d[1], d[0]])))
-        height = float(tips[2] - OBJECT_Z)
+        height = float(tips[2] - FORK_Z)
         behind = along < -contact + 0.03 and lateral < 0.04 and abs(height) < 0.03
         normal = np.array([-d[1], d[0]])
         off = float(rel @ normal)
@@ -100,10 +109,10 @@ class PusherJacobian:
             # with the overlap), on the line through the object and the goal; less near the goal.
             depth = self.depth * min(1.0, max(left - 0.005, 0.0) / 0.05)
             xy = obj[:2] - d * (contact - depth)
-            return np.array([xy[0], xy[1], OBJECT_Z]), d
+            return np.array([xy[0], xy[1], FORK_Z]), d
         back = obj[:2] - d * self.standoff
         off_line = float(np.linalg.norm(tips[:2] - back))
-        z = OBJECT_Z + (self.lift if off_line > 0.04 else 0.0)
+        z = FORK_Z + (self.lift if off_line > 0.04 else 0.0)
         return np.array([back[0], back[1], z]), d
 
     def act(self, observation: np.ndarray) -> np.ndarray:
@@ -116,32 +125,62 @@ class PusherJacobian:
         mujoco.mj_comPos(m, dat)
         jp = np.zeros((3, m.nv))
         jr = np.zeros((3, m.nv))
-        mujoco.mj_jacBody(m, dat, jp, jr, self._tips)
-        jac = np.vstack([jp[:, :ARM], jr[:, :ARM]])
+        if self.pusher == "bar":
+            point = dat.xpos[self._tips].copy()
+        else:
+            # The prong tip nearer the object (a sphere of the bar's radius at its end).
+            point = min((dat.geom_xpos[g].copy() for g in self._prong_tips),
+                        key=lambda p: float(np.linalg.norm(p[:2] - obj[:2])))
+        mujoco.mj_jac(m, dat, jp, jr, point, self._tips)
+        je = np.zeros((3, m.nv))
+        mujoco.mj_jacBody(m, dat, je, None, self._elbow)
+        jac = np.vstack([jp[:, :ARM], jr[:, :ARM], je[2:3, :ARM]])
 
-        target, d = self._target(tips, obj, goal)
+        target, d = self._target(point, obj, goal)
         # Desired orientation: the fork level (local z vertical) with its bar (local y) across
-        # the push line (local x along +-d). The fork is symmetric: of the four such frames the
-        # one nearest the current orientation is taken.
+        # the push line (local x along +-d), prongs pointing on from the forearm (not back at
+        # it). The fork is symmetric about its x axis: of the two frames the nearer is taken.
         r_now = dat.xmat[self._tips].reshape(3, 3)
+        forearm = dat.xpos[self._tips] - dat.xpos[self._elbow]
+        sx = 1.0 if float(forearm[:2] @ d) >= 0 else -1.0
         e_rot = min(
-            (_rotvec(r @ r_now.T) for r in _frames(d)), key=lambda e: float(np.linalg.norm(e))
+            (_rotvec(r @ r_now.T) for r in _frames(sx * d)), key=lambda e: float(np.linalg.norm(e))
         )
-        v = self.kp_pos * (target - dat.xpos[self._tips])
+        v = self.kp_pos * (target - point)
         speed = float(np.linalg.norm(v))
         if speed > self.v_max:
             v *= self.v_max / speed
-        twist = np.concatenate([v, self.kp_rot * e_rot])
-        # Weighted rows: position first, the fork level next, its yaw (prongs along d) last.
-        w = np.array([1.0, 1.0, 1.0, self.w_level, self.w_level, self.w_yaw])
-        jw = w[:, None] * jac
-        jjt = jw @ jw.T + self.damping**2 * np.eye(6)
-        pinv = jw.T @ np.linalg.solve(jjt, np.diag(w))
-        qd_des = pinv @ twist
-        # Null space: back inside the joints' ranges by limit_margin.
+        # The elbow kept above elbow_min (the links do not collide in pusher_v5.xml, but a real
+        # arm's would hit the table): a one-sided row, active only below it.
+        elbow_z = float(dat.xpos[self._elbow][2])
+        elbow_v = self.kp_pos * max(0.0, self.elbow_min - elbow_z)
+        twist = np.concatenate([v, self.kp_rot * e_rot, [elbow_v]])
+        # Weighted rows: position first, the fork level next, its yaw (bar across d) last.
+        w = np.array([1.0, 1.0, 1.0, self.w_level, self.w_level, self.w_yaw,
+                      self.w_elbow if elbow_z < self.elbow_min + 0.02 else 0.0])
+        # Damped least squares that respects the joint stops: a joint near one of its ends whose
+        # solution velocity points further out is frozen (its column dropped) and the rest
+        # solved again, so that the other joints take up its share instead of the arm pressing
+        # on the stop.
         lo = self._range[:, 0] + self.limit_margin
         hi = self._range[:, 1] - self.limit_margin
-        push_in = np.where(q < lo, lo - q, 0.0) + np.where(q > hi, hi - q, 0.0)
-        qd_des += (np.eye(ARM) - pinv @ jac) @ (2.0 * push_in)
-        u = self.kv * (qd_des - qd)
+        free = np.ones(ARM, dtype=bool)
+        for _ in range(ARM):
+            jw = w[:, None] * jac * free[None, :]
+            jjt = jw @ jw.T + self.damping**2 * np.eye(len(w))
+            qd_des = jw.T @ np.linalg.solve(jjt, w * twist)
+            out = free & (((q <= lo) & (qd_des < 0)) | ((q >= hi) & (qd_des > 0)))
+            if not out.any():
+                break
+            free &= ~out
+        # Frozen joints are driven back inside by limit_margin.
+        back = np.where(q < lo, lo - q, 0.0) + np.where(q > hi, hi - q, 0.0)
+        qd_des = np.where(free, qd_des, 2.0 * back)
+        # Velocity loop: the joint damping's torque at qd_des, plus a correction that would reach
+        # qd_des in 1 / kv control periods given the joint's inertia (M's diagonal). A fixed gain
+        # would be unstable at 20 Hz on the wrist, whose inertia is little more than its armature.
+        mujoco.mj_crb(m, dat)
+        mujoco.mj_fullM(m, dat, self._mass)
+        inertia = np.diag(self._mass)[:ARM]
+        u = self._joint_damping * qd_des + self.kv * inertia / self._period * (qd_des - qd)
         return np.clip(u, -self.u_max, self.u_max)

@@ -118,9 +118,9 @@ class _SafetyChecker:
     Contacts are measured geometrically (mj_geomDistance < 0) on every arm geom, not only the
     few that collide in the physics (in pusher_v5.xml only the three wrist capsules do): a
     real arm's links all hit things. Pairs that cannot or always touch are left out, as a
-    robot's allowed-collision matrix does: geoms of one body or of a parent and its child, and
-    pairs that already touch at the reference pose (qpos0), e.g. the base pillar, which stands
-    through the table plane.
+    robot's allowed-collision matrix does: geoms of one link or of a link and its parent (a link:
+    a body and the bodies at its origin, which only add joints there), and pairs that already
+    touch at the reference pose (qpos0), e.g. the base pillar, which stands through the table.
     """
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
@@ -148,11 +148,20 @@ class _SafetyChecker:
         self._self_pairs = []
         for i, g1 in enumerate(geoms):
             for g2 in geoms[i + 1:]:
-                b1, b2 = int(model.geom_bodyid[g1]), int(model.geom_bodyid[g2])
-                if b1 == b2 or model.body_parentid[b1] == b2 or model.body_parentid[b2] == b1:
+                l1, l2 = self._link(int(model.geom_bodyid[g1])), self._link(int(model.geom_bodyid[g2]))
+                if l1 == l2 or self._link(int(model.body_parentid[l1])) == l2 or self._link(
+                    int(model.body_parentid[l2])
+                ) == l1:
                     continue
                 if self._distance(ref, g1, g2) >= 0:
                     self._self_pairs.append((g1, g2))
+
+    def _link(self, body: int) -> int:
+        """The link a body belongs to: bodies at their parent's origin (pos 0, one more joint
+        at the same place, e.g. the wrist's flex and roll) are one link with their parent."""
+        while body > 0 and not np.any(self.model.body_pos[body]):
+            body = int(self.model.body_parentid[body])
+        return body
 
     def _below(self, body: int, roots: set[int]) -> bool:
         while body > 0:
