@@ -28,6 +28,7 @@ from ..tasks.base import gymnasium_asset
 ARM = 7
 OBJECT_RADIUS = 0.05
 BAR_RADIUS = 0.02
+PRONG_Y = 0.1  # the prongs run along local x at y = +-0.1 from the bar's middle
 OBJECT_Z = -0.275  # the object slides on the table at this height (its centre)
 FORK_Z = -0.26  # the fork pushes this high: in the object's band, the forearm clear of the table
 
@@ -67,6 +68,7 @@ class PusherJacobian:
     pusher: str = "prong"  # what touches the object: "prong" (a prong's tip) or "bar" (its middle)
     elbow_min: float = -0.2  # lowest elbow height (m): the table is at -0.325, the elbow's radius 0.06
     w_elbow: float = 3.0
+    brake_s: float = 0.15  # look-ahead for the joint stops (s)
     limit_margin: float = 0.15  # rad: the null-space term pushes joints back inside this
     name: str = "pusher_jacobian"
     _model: mujoco.MjModel = field(init=False, repr=False)
@@ -87,12 +89,13 @@ class PusherJacobian:
     def reset(self) -> None:
         self._pushing = False
 
-    def _target(self, tips: np.ndarray, obj: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(fork position, push direction) for this step."""
+    def _target(self, tips: np.ndarray, obj: np.ndarray, goal: np.ndarray,
+                contact: float = OBJECT_RADIUS + BAR_RADIUS) -> tuple[np.ndarray, np.ndarray]:
+        """(pusher point's position, push direction) for this step; `contact`: the distance
+        from the pusher point to the object's centre when they touch."""
         to_goal = goal[:2] - obj[:2]
         left = float(np.linalg.norm(to_goal))
         d = to_goal / left if left > 1e-9 else np.array([0.0, 1.0])
-        contact = OBJECT_RADIUS + BAR_RADIUS
         rel = tips[:2] - obj[:2]
         along = float(rel @ d)  # negative: behind the object
         lateral = float(abs(rel @ np.array([-d[1], d[0]])))
@@ -115,6 +118,25 @@ class PusherJacobian:
         z = FORK_Z + (self.lift if off_line > 0.04 else 0.0)
         return np.array([back[0], back[1], z]), d
 
+    def _corner(self, r_now: np.ndarray, obj: np.ndarray, goal: np.ndarray) -> tuple[float, np.ndarray]:
+        """Which inner corner (+1: the +y prong's) and the fork's x axis that pushes along d."""
+        to_goal = goal[:2] - obj[:2]
+        n = float(np.linalg.norm(to_goal))
+        d = to_goal / n if n > 1e-9 else np.array([0.0, 1.0])
+        best: tuple[float, float, np.ndarray] | None = None
+        for side in (1.0, -1.0):
+            for sz in (1.0, -1.0):
+                # With local z down the fork's y (and so the corner's side) is mirrored.
+                turn = np.pi / 4 * side * sz
+                x = np.array([np.cos(turn) * d[0] - np.sin(turn) * d[1],
+                              np.sin(turn) * d[0] + np.cos(turn) * d[1]])
+                r_des = _frames(x)[0 if sz > 0 else 1]
+                err = float(np.linalg.norm(_rotvec(r_des @ r_now.T)))
+                if best is None or err < best[0]:
+                    best = (err, side, x)
+        assert best is not None
+        return best[1], best[2]
+
     def act(self, observation: np.ndarray) -> np.ndarray:
         o = np.asarray(observation, dtype=np.float64)
         q, qd = o[:ARM], o[ARM:2 * ARM]
@@ -125,7 +147,17 @@ class PusherJacobian:
         mujoco.mj_comPos(m, dat)
         jp = np.zeros((3, m.nv))
         jr = np.zeros((3, m.nv))
-        if self.pusher == "bar":
+        r_now = dat.xmat[self._tips].reshape(3, 3)
+        contact = OBJECT_RADIUS + BAR_RADIUS
+        if self.pusher == "corner":
+            # The object held in an inner corner of the U (against the bar and one prong): two
+            # soft contacts push it, 45 degrees either side of d. The pusher point is where the
+            # object's centre sits in that corner when both just touch.
+            side, _ = self._corner(r_now, obj, goal)
+            corner = np.array([BAR_RADIUS + OBJECT_RADIUS, side * (PRONG_Y - BAR_RADIUS - OBJECT_RADIUS), 0.0])
+            point = dat.xpos[self._tips] + r_now @ corner
+            contact = 0.0
+        elif self.pusher == "bar":
             point = dat.xpos[self._tips].copy()
         else:
             # The prong tip nearer the object (a sphere of the bar's radius at its end).
@@ -136,15 +168,17 @@ class PusherJacobian:
         mujoco.mj_jacBody(m, dat, je, None, self._elbow)
         jac = np.vstack([jp[:, :ARM], jr[:, :ARM], je[2:3, :ARM]])
 
-        target, d = self._target(point, obj, goal)
+        target, d = self._target(point, obj, goal, contact)
         # Desired orientation: the fork level (local z vertical) with its bar (local y) across
         # the push line (local x along +-d), prongs pointing on from the forearm (not back at
         # it). The fork is symmetric about its x axis: of the two frames the nearer is taken.
-        r_now = dat.xmat[self._tips].reshape(3, 3)
-        forearm = dat.xpos[self._tips] - dat.xpos[self._elbow]
-        sx = 1.0 if float(forearm[:2] @ d) >= 0 else -1.0
+        if self.pusher == "corner":
+            _, x_des = self._corner(r_now, obj, goal)
+        else:
+            forearm = dat.xpos[self._tips] - dat.xpos[self._elbow]
+            x_des = d if float(forearm[:2] @ d) >= 0 else -d
         e_rot = min(
-            (_rotvec(r @ r_now.T) for r in _frames(sx * d)), key=lambda e: float(np.linalg.norm(e))
+            (_rotvec(r @ r_now.T) for r in _frames(x_des)), key=lambda e: float(np.linalg.norm(e))
         )
         v = self.kp_pos * (target - point)
         speed = float(np.linalg.norm(v))
@@ -164,17 +198,19 @@ class PusherJacobian:
         # on the stop.
         lo = self._range[:, 0] + self.limit_margin
         hi = self._range[:, 1] - self.limit_margin
+        # Where each joint will be in brake_s at its present speed: a fast joint is stopped early.
+        ahead = q + qd * self.brake_s
         free = np.ones(ARM, dtype=bool)
         for _ in range(ARM):
             jw = w[:, None] * jac * free[None, :]
             jjt = jw @ jw.T + self.damping**2 * np.eye(len(w))
             qd_des = jw.T @ np.linalg.solve(jjt, w * twist)
-            out = free & (((q <= lo) & (qd_des < 0)) | ((q >= hi) & (qd_des > 0)))
+            out = free & (((ahead <= lo) & (qd_des < 0)) | ((ahead >= hi) & (qd_des > 0)))
             if not out.any():
                 break
             free &= ~out
         # Frozen joints are driven back inside by limit_margin.
-        back = np.where(q < lo, lo - q, 0.0) + np.where(q > hi, hi - q, 0.0)
+        back = np.where(ahead < lo, lo - ahead, 0.0) + np.where(ahead > hi, hi - ahead, 0.0)
         qd_des = np.where(free, qd_des, 2.0 * back)
         # Velocity loop: the joint damping's torque at qd_des, plus a correction that would reach
         # qd_des in 1 / kv control periods given the joint's inertia (M's diagonal). A fixed gain
