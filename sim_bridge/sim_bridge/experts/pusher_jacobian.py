@@ -1,19 +1,25 @@
 """Pusher expert: a scripted Cartesian controller on MuJoCo's Jacobians, torque-capped.
 
-From the observation alone (arm joints and velocities, object and goal positions) on its own copy
-of pusher_v5.xml: forward kinematics at the observed joints, then mj_jacBody of `tips_arm` (the
-wrist's fork: a bar across, two prongs forward; the object fits between the prongs).
+From the observation alone (arm joints and velocities, object and goal positions), on its own
+copy of pusher_v5.xml: forward kinematics at the observed joints, then mj_jac at the pusher
+point on the wrist's fork (`tips_arm`: a bar across, two prongs forward; only these three
+capsules touch the object). By default the pusher is the prong tip nearer the object.
 
-The fork is held level with its prongs along the push line d = unit(goal - object) and its bar
-at the object's height. Phases, chosen afresh every step from where the fork is:
+Phases, chosen afresh every step from where the pusher point is (d = unit(goal - object)):
   * approach: to a point `standoff` behind the object on the goal line, lifted by `lift` while
-    still far from that line (so the fork passes over the object, not through it), then down;
-  * push: the bar just behind the object, driven along d towards the point that puts the object
-    on the goal; lateral drift is corrected because d and the point are recomputed each step.
-A 6-D task-space error (position, and orientation as a rotation vector) goes through damped
-least squares to joint velocities (a null-space term keeps the joints off their stops), and a
-joint velocity loop turns them into torques, clipped to +-u_max (the actuators allow 2; the
-reward charges 0.1 |u|^2 per step).
+    off that point (so the fork passes over the object), then down to FORK_Z;
+  * push: the pusher pressed `depth` into the object on the goal line (less in the last 5 cm).
+    The contact is soft: MuJoCo sizes its regulariser by the object's 8e-6 kg body mass
+    (body_invweight0), so the push force is about 0.02 N per 4 cm of overlap and the object,
+    on slides damped 0.5 N s/m, moves at most about 0.04-0.05 m/s. That caps what any pusher
+    does in Pusher-v5's 100 steps (5 s): most objects start 0.18-0.35 m from the goal.
+Rows of the task (damped least squares, weighted): the pusher's position; the fork level
+(w_level) and, optionally, its yaw (w_yaw); the elbow kept above `elbow_min` (one-sided),
+since a real arm's links would hit the table (they do not collide in pusher_v5.xml). Joints
+whose position `brake_s` ahead is within `limit_margin` of a stop are frozen and the rest
+solved again. Joint velocities become torques through each joint's damping plus an
+inertia-scaled correction (a fixed gain is unstable at 20 Hz on the light wrist), clipped to
++-u_max.
 """
 
 from __future__ import annotations
@@ -58,18 +64,20 @@ class PusherJacobian:
     kp_rot: float = 3.0  # rad/s per rad of orientation error
     v_max: float = 1.0  # fingertip speed cap (m/s)
     kv: float = 0.5  # joint velocity loop: fraction of the velocity error closed per control step
-    u_max: float = 2.0  # torque cap (N m)
+    u_max: float = 1.0  # torque cap (N m): half the actuators' 2; the reward charges 0.1 |u|^2 per step
     damping: float = 0.05  # damped least squares
     standoff: float = 0.09  # approach point behind the object's centre (m)
     lift: float = 0.08  # approach height above the object while off the line (m)
     depth: float = 0.05  # how far the bar is pressed into the object while pushing (m)
     w_level: float = 0.5  # weight of keeping the fork level against its position
     w_yaw: float = 0.0  # weight of pointing the prongs along the push line
-    pusher: str = "prong"  # what touches the object: "prong" (a prong's tip) or "bar" (its middle)
+    # What touches the object: "prong" (a prong's tip), "bar" (its middle, w_yaw > 0), or
+    # "corner" (an inner corner of the U: two contacts; w_yaw > 0).
+    pusher: str = "prong"
     elbow_min: float = -0.2  # lowest elbow height (m): the table is at -0.325, the elbow's radius 0.06
     w_elbow: float = 3.0
     brake_s: float = 0.15  # look-ahead for the joint stops (s)
-    limit_margin: float = 0.15  # rad: the null-space term pushes joints back inside this
+    limit_margin: float = 0.15  # rad: joints are kept this far inside their stops
     name: str = "pusher_jacobian"
     _model: mujoco.MjModel = field(init=False, repr=False)
     _data: mujoco.MjData = field(init=False, repr=False)
@@ -140,7 +148,7 @@ class PusherJacobian:
     def act(self, observation: np.ndarray) -> np.ndarray:
         o = np.asarray(observation, dtype=np.float64)
         q, qd = o[:ARM], o[ARM:2 * ARM]
-        tips, obj, goal = o[14:17], o[17:20], o[20:23]
+        obj, goal = o[17:20], o[20:23]
         m, dat = self._model, self._data
         dat.qpos[:ARM] = q
         mujoco.mj_kinematics(m, dat)
