@@ -18,7 +18,7 @@ them. Then writes OUT/report/ (Table I as Markdown, figures as PNG) with
 `python -m sim_bridge.report OUT`.
 
 Options:
-  --task reacher|hopper   the task (default reacher)
+  --task reacher|hopper|pusher   the task (default reacher)
   --gates LIST            comma-separated gates (default dagger,safe_dagger,bagger); every run
                           also gets an expert-only reference (gate expert_only) per seed
   --seeds N               seeds 0..N-1 (default 3)
@@ -62,7 +62,7 @@ while [[ $# -gt 0 ]]; do
     esac
     shift
 done
-case "$TASK" in reacher|hopper) ;; *) echo "experiment.sh: --task must be reacher or hopper" >&2; exit 2 ;; esac
+case "$TASK" in reacher|hopper|pusher) ;; *) echo "experiment.sh: --task must be reacher, hopper or pusher" >&2; exit 2 ;; esac
 for n in "$SEEDS" "$EPISODES" "$JOBS"; do
     [[ "$n" =~ ^[0-9]+$ && "$n" -gt 0 ]] || { echo "experiment.sh: --seeds, --episodes and --jobs take positive integers" >&2; exit 2; }
 done
