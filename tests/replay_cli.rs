@@ -111,8 +111,7 @@ fn train_from_queries_then_replay_with_sweep_and_targets() {
     assert_eq!(files.len(), 2, "{files:?}"); // decisions_0.mcap and metadata.yaml
     let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 2 * 12);
-    let png = std::fs::read(out.join("sweep.png")).unwrap();
-    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    // The figure is drawn from the CSV by sim_bridge.sweep_plot (tests/python/test_sweep_plot.py).
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["steps"], 400);

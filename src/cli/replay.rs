@@ -15,7 +15,6 @@ use bagger::record::{BagWriter, TopicQos};
 use bagger::replay::engine::Replayed;
 use bagger::replay::engine::{decision_msg, misses, replay, summarize, NoviceSource};
 use bagger::replay::load::{dataset_from_steps, held_out, load_bags};
-use bagger::replay::plot::{self, Color, Panel, Series};
 use bagger::replay::steps::Step;
 use bagger::replay::sweep::{self, StepEval};
 
@@ -49,7 +48,8 @@ pub struct Args {
     pub novice_source: NoviceSource,
     #[command(flatten)]
     pub topics: TopicArgs,
-    /// Output directory: decisions/ (a rosbag2 bag), summary.json, sweep.csv, sweep.png.
+    /// Output directory: decisions/ (a rosbag2 bag), summary.json, sweep.csv (plot it with
+    /// `python -m sim_bridge.sweep_plot DIR`: sweep.png).
     #[arg(long, default_value = "replay_out")]
     pub out: PathBuf,
     /// Topic of the decisions written.
@@ -370,17 +370,16 @@ fn run_inner(args: Args) -> anyhow::Result<()> {
         }
         let csv = args.out.join("sweep.csv");
         sweep::write_csv(&csv, &rows)?;
-        let png = args.out.join("sweep.png");
-        write_sweep_plot(
-            &png,
-            &base,
-            cal.as_deref(),
-            args.target_query_rate,
-            args.target_miss_rate,
-            report["tau_for_target_query_rate"].as_f64(),
-            args.tau,
-        )?;
-        println!("wrote {} and {}", csv.display(), png.display());
+        println!(
+            "wrote {} (plot: .venv/bin/python -m sim_bridge.sweep_plot {})",
+            csv.display(),
+            args.out.display()
+        );
+        report["sweep_marks"] = serde_json::json!({
+            "tau": args.tau,
+            "target_query_rate": args.target_query_rate,
+            "target_miss_rate": args.target_miss_rate,
+        });
         report["sweep"] = serde_json::to_value(
             rows.iter()
                 .map(|r| serde_json::json!({"tau": r.tau, "k": r.k, "query_rate": r.query_rate, "miss_rate": r.miss_rate}))
@@ -441,76 +440,3 @@ fn write_decisions(
     Ok(path)
 }
 
-fn write_sweep_plot(
-    path: &std::path::Path,
-    base: &[sweep::SweepRow],
-    cal: Option<&[sweep::SweepRow]>,
-    target_q: Option<f64>,
-    target_miss: Option<f64>,
-    tau_q: Option<f64>,
-    tau: f64,
-) -> anyhow::Result<()> {
-    let series = |rows: &[sweep::SweepRow],
-                  f: &dyn Fn(&sweep::SweepRow) -> Option<f64>,
-                  c,
-                  label: String| Series {
-        label,
-        color: c,
-        points: rows
-            .iter()
-            .filter_map(|r| f(r).map(|y| (r.tau, y)))
-            .collect(),
-    };
-    let k0 = base.first().map(|r| r.k).unwrap_or(f64::NAN);
-    let mut q = Panel {
-        title: "QUERY RATE".into(),
-        percent: true,
-        ..Default::default()
-    };
-    let mut m = Panel {
-        title: "MISS RATE (NOVICE ACTED, ERROR > TAU)".into(),
-        percent: true,
-        ..Default::default()
-    };
-    q.series.push(series(
-        base,
-        &|r| Some(r.query_rate),
-        Color::Blue,
-        format!("k = {k0:.2}"),
-    ));
-    m.series.push(series(
-        base,
-        &|r| r.miss_rate,
-        Color::Blue,
-        format!("k = {k0:.2}"),
-    ));
-    if let Some(cal) = cal {
-        let k1 = cal.first().map(|r| r.k).unwrap_or(f64::NAN);
-        q.series.push(series(
-            cal,
-            &|r| Some(r.query_rate),
-            Color::Orange,
-            format!("k = {k1:.2} calibrated"),
-        ));
-        m.series.push(series(
-            cal,
-            &|r| r.miss_rate,
-            Color::Orange,
-            format!("k = {k1:.2} calibrated"),
-        ));
-    }
-    if let Some(t) = target_q {
-        q.hlines
-            .push((t, Color::Red, format!("target {:.1}%", 100.0 * t)));
-    }
-    if let Some(t) = tau_q {
-        q.vlines.push((t, Color::Green, format!("tau = {t:.3}")));
-    }
-    if let Some(a) = target_miss {
-        m.hlines
-            .push((a, Color::Red, format!("target {:.1}%", 100.0 * a)));
-    }
-    m.vlines.push((tau, Color::Grey, format!("tau = {tau}")));
-    plot::write_png(path, "BAGGER REPLAY: TAU SWEEP", "TAU", &[q, m], 900, 640)?;
-    Ok(())
-}

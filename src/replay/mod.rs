@@ -5,13 +5,11 @@
 //!   role, read through [`crate::record`].
 //! - [`steps`]: control steps assembled from those roles.
 //! - [`sweep`]: query rate and miss rate against tau.
-//! - [`plot`]: PNG line plots with no system dependencies.
 //! - [`engine`]: the gate over every step, the summary, comparison with recorded decisions.
 //! - [`load`]: the bags of a run and the training sets made from them.
 
 pub mod bag;
 pub mod engine;
 pub mod load;
-pub mod plot;
 pub mod steps;
 pub mod sweep;
