@@ -223,15 +223,19 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     // The sim starts a lockstep run on this latched status. Announce it once the expert's
     // publisher is matched: commands the expert sends before that match are lost (volatile
     // topic), and the arbiter would fall back on those steps.
+    let t0 = Instant::now();
+    let mut expert_matched = startup_wait.is_zero();
     if !startup_wait.is_zero() {
-        let t0 = Instant::now();
         // Event-driven (the spinner feeds it); polling get_publisher_count logs an ERROR while
         // the node does not know its own reader yet.
         match tokio::time::timeout(startup_wait, expert_sub.wait_for_publisher(&node)).await {
-            Ok(()) => log::info!(
-                "expert publisher on {expert_topic} matched after {:.2} s",
-                t0.elapsed().as_secs_f64()
-            ),
+            Ok(()) => {
+                expert_matched = true;
+                log::info!(
+                    "expert publisher on {expert_topic} matched after {:.2} s",
+                    t0.elapsed().as_secs_f64()
+                )
+            }
             Err(_) => log::warn!(
                 "no publisher on {expert_topic} matched within {:.1} s; announcing anyway (the expert's first commands may be missed)",
                 startup_wait.as_secs_f64()
@@ -260,6 +264,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     diag_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let ctrl_c = super::shutdown_signal();
     tokio::pin!(ctrl_c);
+    let mut late_match = Box::pin(expert_sub.wait_for_publisher(&node));
 
     loop {
         let deadline = arb.next_deadline();
@@ -294,8 +299,16 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
             Some(t) = train_rx.recv() => arb.on_trained(t, &mut out),
             Some((name, v)) = param_rx.recv() => arb.on_parameter(&name, &v),
             _ = diag_tick.tick() => arb.on_tick(Instant::now(), &mut out),
+            _ = &mut late_match, if !expert_matched => {
+                expert_matched = true;
+                log::warn!(
+                    "expert publisher on {expert_topic} matched late, {:.2} s after the node started",
+                    t0.elapsed().as_secs_f64()
+                );
+            }
         }
     }
+    drop(late_match);
     arb.shutdown(Instant::now(), &mut out);
     spinner.stop(node).await;
     Ok(())
