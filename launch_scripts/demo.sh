@@ -131,35 +131,31 @@ start_nodes() {
     spawn expert "$PY" -m sim_bridge expert --task "$TASK"
 }
 
-# 0 once the arbiter is up having matched the expert's publisher (or with startup_wait_ms 0, or
-# if it died: reported at the end); 1 if it announced that it never matched it.
-arbiter_matched_expert() {
-    local log="$OUT/arbiter.log"
-    for _ in $(seq 600); do
-        grep -q "announcing anyway" "$log" 2>/dev/null && return 1
-        grep -q " up: " "$log" 2>/dev/null && return 0
+# Waits until the arbiter is up (or has died: reported at the end); prints how its start went.
+# No restarts: when the expert's publisher does not match within startup_wait_ms the arbiter
+# rebuilds its own DDS side (a new participant) and waits again, at most twice
+# (docs/BENCHMARKS.md, Startup). STARTUP_NOTE goes into the summary.
+STARTUP_NOTE=""
+wait_for_arbiter() {
+    local log="$OUT/arbiter.log" rebuilds
+    for _ in $(seq 1200); do
+        grep -q " up: " "$log" 2>/dev/null && break
         kill -0 "${PIDS[0]}" 2>/dev/null || return 0
         sleep 0.05
     done
-    return 0
+    rebuilds=$(grep -c "rebuilding its DDS side" "$log" 2>/dev/null || true)
+    if grep -q "announcing anyway" "$log" 2>/dev/null; then
+        STARTUP_NOTE="the arbiter announced without matching the expert's publisher (after $rebuilds DDS rebuilds)"
+        echo "[demo] start: $STARTUP_NOTE" >&2
+    elif [[ "${rebuilds:-0}" -gt 0 ]]; then
+        STARTUP_NOTE="the arbiter rebuilt its DDS side $rebuilds time(s) before the expert matched"
+        echo "[demo] start: $STARTUP_NOTE"
+    fi
 }
 
-# RustDDS <-> Fast DDS discovery can miss under load and not recover by waiting; a fresh start
-# of the participants does. At most 3 starts.
 start_nodes
-for attempt in 1 2; do
-    arbiter_matched_expert && break
-    echo "[demo] start $attempt: the arbiter never matched the expert's publisher; restarting the nodes" >&2
-    cleanup
-    trap cleanup EXIT
-    trap 'echo "[demo] interrupted" >&2; exit 130' INT TERM
-    PIDS=()
-    NAMES=()
-    for n in arbiter novice expert; do mv "$OUT/$n.log" "$OUT/$n.start$attempt.log"; done
-    rm -rf "$OUT/record"
-    mkdir -p "$OUT/record"
-    start_nodes
-done
+wait_for_arbiter
+export STARTUP_NOTE
 
 SIM=("$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode "$MODE" --seed "$SEED"
      --csv "$OUT/metrics.csv")
@@ -192,7 +188,7 @@ done
 
 if [[ -f "$OUT/metrics.csv" ]]; then
     "$PY" - "$OUT" <<'EOF' | tee "$OUT/summary.txt"
-import csv, pathlib, sys
+import csv, os, pathlib, sys
 out = pathlib.Path(sys.argv[1])
 rows = list(csv.DictReader((out / "metrics.csv").open()))
 if not rows:
@@ -210,6 +206,8 @@ print(f"[demo] summary: {len(rows)} episodes, {steps} steps")
 print(f"[demo]   queries {queries}, expert share {expert / steps:.1%}, fallbacks {fallbacks}, late commands {late}")
 print(f"[demo]   mean return {mean:.3f} (last half {sum(half) / len(half):.3f}), cumulative {sum(rets):.2f}")
 print(f"[demo]   model version {rows[-1]['model_version_after']} after the last episode")
+if os.environ.get("STARTUP_NOTE"):
+    print(f"[demo]   startup: {os.environ['STARTUP_NOTE']}")
 print(f"[demo]   metrics: {out / 'metrics.csv'}")
 for b in bags:
     print(f"[demo]   recording: {b} ({b.stat().st_size} bytes)")

@@ -27,7 +27,6 @@ from sim_bridge.ros_common import QOS_COMMAND, QOS_DECISION, QOS_OBSERVATION
 
 BAGGER = ROOT / "target" / "release" / "bagger"
 PARAMS = ROOT / "config" / "reacher.yaml"
-START_ATTEMPTS = 3
 
 
 def arbiter_available() -> str | None:
@@ -118,7 +117,7 @@ class Listener:
 
 def expert_matched(arbiter_log: Path, timeout_s: float = 30.0) -> bool:
     """Whether the arbiter logged that it matched the expert's publisher (it logs that, or that
-    it gave up, after at most its startup_wait_ms, 5 s)."""
+    it gave up, after at most 3 x its startup_wait_ms: two DDS rebuilds)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         text = arbiter_log.read_text(errors="replace") if arbiter_log.exists() else ""
@@ -203,20 +202,22 @@ def run_sim(tmp: Path, ns: str, episodes: int, *extra, seed: int = 100, name: st
 
 def start_loop(tmp: Path, ns: str, *arbiter_args, params: tuple = (), prefix: tuple = (),
                expert_args: tuple = (), before_start=None) -> list[subprocess.Popen]:
-    """Starts the arbiter, the novice and the expert: [arbiter, novice, expert]. When the
-    arbiter logs that it never matched the expert's publisher (the RustDDS <-> Fast DDS
-    discovery miss under load, tests/python/ros_harness.py), all three are started again, at
-    most START_ATTEMPTS times; `before_start` runs before each start (e.g. to make the
-    recording directory)."""
-    procs: list[subprocess.Popen] = []
-    for attempt in range(1, START_ATTEMPTS + 1):
-        if before_start is not None:
-            before_start()
-        procs = [start_arbiter(tmp, ns, *arbiter_args, params=params, prefix=prefix),
-                 *start_peers(tmp, ns, expert_args)]
-        if expert_matched(tmp / "arbiter.log") or attempt == START_ATTEMPTS:
-            break
-        print(f"[loop] start {attempt}: the arbiter never matched the expert; restarting the nodes")
-        for p in procs:
-            stop(p)
+    """Starts the arbiter, the novice and the expert once: [arbiter, novice, expert].
+    `before_start` runs before the start (e.g. to make the recording directory).
+
+    No restarts: when the expert's publisher has not matched within startup_wait_ms the
+    arbiter rebuilds its own DDS side (a new participant) and waits again
+    (docs/BENCHMARKS.md, Startup). If it still announces without the expert, this prints one
+    line (the test's own checks then say what that cost) instead of starting the nodes again."""
+    if before_start is not None:
+        before_start()
+    procs = [start_arbiter(tmp, ns, *arbiter_args, params=params, prefix=prefix),
+             *start_peers(tmp, ns, expert_args)]
+    log = tmp / "arbiter.log"
+    if not expert_matched(log, timeout_s=60.0):
+        print(f"[loop] the arbiter announced without matching the expert's publisher ({log})")
+    text = log.read_text(errors="replace") if log.exists() else ""
+    rebuilds = text.count("rebuilding its DDS side")
+    if rebuilds:
+        print(f"[loop] the arbiter rebuilt its DDS side {rebuilds} time(s) at start")
     return procs

@@ -289,7 +289,13 @@ def start_nodes(sim: ScriptedSim, tmp: Path, *extra: str, ros: list[str] | None 
     busy loops; every one was discovered normally on the next start. Waiting longer never helped;
     a new participant does. So: a generous discovery deadline, then up to `attempts` starts, each
     logged to stderr, the stopped participants' endpoints not counted for the next start.
-    `before_retry` runs between attempts (e.g. to empty a recording directory)."""
+    `before_retry` runs between attempts (e.g. to empty a recording directory).
+
+    Since issue 10 the arbiter rebuilds its own DDS side (a new participant) when the expert's
+    publisher (here the sim's) has not matched within startup_wait_ms: the miss seen from the
+    arbiter's side needs no restart (docs/BENCHMARKS.md, Startup). The restart here stays only
+    as a last resort for the other direction (this rclpy participant not listing the nodes'
+    endpoints), and says so on stderr ("[ros_harness] LAST RESORT")."""
     last = ""
     sim.spin_until(lambda: False, 0.0)
     own = sim.participants_seen()  # the sim's own endpoints (and anything already running)
@@ -305,7 +311,7 @@ def start_nodes(sim: ScriptedSim, tmp: Path, *extra: str, ros: list[str] | None 
             return arb, nov
         missing = [k for k, v in sim.graph(novice=novice, exclude=stale).items() if not v]
         last = arb.text()[-3000:]
-        print(f"[ros_harness] start {attempt}: after {DISCOVERY_S:.0f} s discovery still lacks "
+        print(f"[ros_harness] LAST RESORT start {attempt}: after {DISCOVERY_S:.0f} s discovery still lacks "
               f"{missing}; stopping and starting the nodes again", file=sys.stderr)
         arb.stop()
         if nov is not None:

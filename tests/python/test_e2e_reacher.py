@@ -17,7 +17,6 @@ an expert, and "stays expert-like in every episode". So an episode more than 10 
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import sys
 from collections import Counter
@@ -44,12 +43,9 @@ def loop(isolated_dds, tmp_path: Path):
     if why:
         pytest.skip(why)
     record = tmp_path / "record"
-
-    def fresh_record() -> None:
-        shutil.rmtree(record, ignore_errors=True)
-        record.mkdir()
-
-    procs = start_loop(tmp_path, NS, "--record-dir", record, before_start=fresh_record)
+    record.mkdir()
+    # One start: the arbiter recovers a missed discovery by itself (loop_harness.start_loop).
+    procs = start_loop(tmp_path, NS, "--record-dir", record)
     listener = Listener(NS)
     try:
         yield tmp_path, record, listener, procs
