@@ -12,6 +12,7 @@ if [[ "${1:-}" != "--_inside" ]]; then
 fi
 BAGGER="${BAGGER:-$ROOT/target/release/bagger}"
 PY="$ROOT/.venv/bin/python"
+export PYTHONPATH="$ROOT/sim_bridge${PYTHONPATH:+:$PYTHONPATH}"
 P="$ROOT/config/reacher.yaml"
 OUT="${OUT:-$(mktemp -d /tmp/rebuild-check.XXXXXX)}"
 mkdir -p "$OUT"
