@@ -37,7 +37,7 @@ if [[ "${1:-}" == "--_one" ]]; then
     "$BAGGER" novice --ros-args --params-file "$PARAMS" >"$D/novice.log" 2>&1 & PIDS+=($!)
     "$PY" -m sim_bridge expert --task reacher >"$D/expert.log" 2>&1 & PIDS+=($!)
     t0=$SECONDS
-    while ! grep -q " up: " "$D/arbiter.log" && ((SECONDS - t0 < 60)); do sleep 0.1; done
+    while ! grep -q " up: " "$D/arbiter.log" 2>/dev/null && ((SECONDS - t0 < 60)); do sleep 0.1; done
     if grep -q "announcing anyway" "$D/arbiter.log"; then
         t1=$SECONDS
         while ! grep -q "matched late" "$D/arbiter.log" && ((SECONDS - t1 < LATE_S)); do sleep 0.2; done
