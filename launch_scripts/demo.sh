@@ -17,7 +17,7 @@ nothing changed). Prints one line per episode and a summary; leaves runs/<timest
 metrics.csv (per episode), record/ (the arbiter's MCAP: queries), and every node's log.
 
 Options:
-  --task reacher|hopper   the task (default reacher)
+  --task reacher|hopper|pusher   the task (default reacher)
   --episodes N            episodes to run (default 20)
   --realtime              real-time mode (fixed control rate) instead of lockstep
   --seed S                episode e is reset with seed S + e (default 0)
@@ -61,7 +61,7 @@ while [[ $# -gt 0 ]]; do
     esac
     shift
 done
-case "$TASK" in reacher|hopper) ;; *) echo "demo.sh: --task must be reacher or hopper" >&2; exit 2 ;; esac
+case "$TASK" in reacher|hopper|pusher) ;; *) echo "demo.sh: --task must be reacher, hopper or pusher" >&2; exit 2 ;; esac
 [[ "$EPISODES" =~ ^[0-9]+$ && "$EPISODES" -gt 0 ]] || { echo "demo.sh: --episodes must be a positive integer" >&2; exit 2; }
 
 # Set-up needs the package registries, so it runs before entering the namespace.

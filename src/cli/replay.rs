@@ -439,4 +439,3 @@ fn write_decisions(
     w.close()?;
     Ok(path)
 }
-

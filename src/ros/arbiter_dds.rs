@@ -239,6 +239,9 @@ impl DdsSide {
 pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     let (ros, _) = RosArgs::parse(&opts.argv)?;
     init_logging(ros.log_level.as_deref());
+    // The arbiter receives no PolicyUpdate: every sample it reads fits the lower limit (a
+    // Command or Observation at the decoders' 65 536 elements is 512 KiB).
+    super::limit_message_sizes(super::MAX_SAMPLE_BYTES);
     let id = NodeIdentity::new(&ros, NODE_NAME);
     let fqn = id.fully_qualified_name();
     let specs = param_specs();

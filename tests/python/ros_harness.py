@@ -305,7 +305,7 @@ def start_nodes(sim: ScriptedSim, tmp: Path, *extra: str, ros: list[str] | None 
         sim.status = None
         arb = start_arbiter(tmp, *extra, ros=ros, name=name + suffix)
         nov = start_novice(tmp, name="novice" + suffix) if novice else None
-        ok = sim.spin_until(lambda: all(sim.graph(novice=novice, exclude=stale).values()), DISCOVERY_S)
+        ok = sim.spin_until(lambda ex=stale: all(sim.graph(novice=novice, exclude=ex).values()), DISCOVERY_S)
         if ok:
             sim.wait_for_arbiter(arbiter=arb)
             return arb, nov

@@ -102,7 +102,7 @@ def test_five_reacher_episodes_through_the_real_nodes(loop) -> None:
 
     # The model version rises after each episode and gates the next one.
     after = [int(r["model_version_after"]) for r in rows]
-    assert all(b > a for a, b in zip(after, after[1:])) and after[0] >= 1, after
+    assert all(b > a for a, b in zip(after, after[1:], strict=False)) and after[0] >= 1, after
     for e in range(1, EPISODES):
         versions = {d.model_version for d in listener.decisions if d.episode == e}
         assert versions == {after[e - 1]}, (e, versions, after)
