@@ -20,7 +20,6 @@ import pytest
 from conftest import ROOT
 from loop_harness import (
     BAGGER,
-    START_ATTEMPTS,
     Listener,
     arbiter_available,
     expert_matched,
@@ -45,21 +44,19 @@ def _ros_args(*params: str) -> list[str]:
 
 
 def _start(tmp: Path) -> list[subprocess.Popen]:
-    procs: list[subprocess.Popen] = []
-    for attempt in range(START_ATTEMPTS):
-        record = tmp / f"record{attempt}"
-        record.mkdir()
-        procs = [
-            spawn([BAGGER, "arbiter", "--record-dir", record,
-                   *_ros_args("mode:=lockstep", "seed:=0")], tmp / "arbiter.log"),
-            spawn([BAGGER, "novice", *_ros_args()], tmp / "novice.log"),
-            spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "pusher",
-                   "--ros-args", "-r", f"__ns:={NS}"], tmp / "expert.log"),
-        ]
-        if expert_matched(tmp / "arbiter.log"):
-            break
-        for p in procs:
-            stop(p)
+    """One start, no restarts: the arbiter rebuilds its DDS side itself when the expert does not
+    match in time (docs/BENCHMARKS.md, Startup)."""
+    record = tmp / "record"
+    record.mkdir()
+    procs = [
+        spawn([BAGGER, "arbiter", "--record-dir", record,
+               *_ros_args("mode:=lockstep", "seed:=0")], tmp / "arbiter.log"),
+        spawn([BAGGER, "novice", *_ros_args()], tmp / "novice.log"),
+        spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "pusher",
+               "--ros-args", "-r", f"__ns:={NS}"], tmp / "expert.log"),
+    ]
+    if not expert_matched(tmp / "arbiter.log", timeout_s=60.0):
+        print("[e2e_pusher] the arbiter announced without matching the expert's publisher")
     return procs
 
 
