@@ -136,6 +136,8 @@ def test_a_full_disk_acknowledges_only_what_is_on_disk(loop, tmp_path: Path) -> 
     acked = Counter((d.episode, d.step) for d in listener.decisions if d.query)
     on_disk = Counter((q.episode, q.step) for q in read_queries(mcap_files(copy)))
     unrecorded = sum(int(r["labels_unrecorded"]) for r in rows)
+    print(f"full disk: {sum(acked.values())} acknowledged, {len(on_disk)} on disk, {unrecorded} not recorded "
+          f"of {sum(int(r['length']) for r in rows)} labelled steps")
     assert unrecorded > 0, "the disk never filled: make it smaller"
     assert len(acked) > 0, "nothing was recorded before the disk filled"
     assert on_disk == acked, (len(on_disk), len(acked))

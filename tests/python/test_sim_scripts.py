@@ -31,7 +31,7 @@ def test_unknown_option_is_refused(script: str) -> None:
 
 def test_demo_checks_its_arguments_before_doing_anything() -> None:
     out = sh(ROOT / "launch_scripts" / "demo.sh", "--task", "walker")
-    assert out.returncode == 2 and "reacher or hopper" in out.stderr
+    assert out.returncode == 2 and "reacher, hopper or pusher" in out.stderr
     out = sh(ROOT / "launch_scripts" / "demo.sh", "--episodes", "0")
     assert out.returncode == 2 and "positive integer" in out.stderr
 
