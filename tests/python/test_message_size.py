@@ -29,7 +29,10 @@ from ros_harness import ScriptedSim, start_nodes
 HUGE_ELEMENTS = 10_000_000  # 80 MB of float64, the user's message: above the DDS limit
 LONG_ELEMENTS = 70_000  # 560 KB: below every DDS limit, above the decoder's 65 536 elements
 SETTLE_S = float(os.environ.get("BAGGER_SIZE_SETTLE_S", "20"))
-MAX_RSS_KB = 64 * 1024  # the 80 MB message alone is 78 MiB; the arbiter idles at about 18 MiB
+# Peak memory may grow by at most this much over the arbiter's own peak before the message: the
+# 80 MB message alone is 78 MiB (unpatched RustDDS grew by about 300 MiB). Growth, not an
+# absolute figure (the release build idles at about 18 MiB).
+MAX_RSS_GROWTH_KB = 32 * 1024
 MAX_ERROR_LINES = 3
 
 
@@ -63,7 +66,12 @@ def ros():
     rclpy.shutdown()
 
 
-def test_an_80_mb_command_neither_floods_the_log_nor_the_memory(isolated_dds, ros, tmp_path: Path) -> None:
+def test_an_80_mb_command_neither_floods_the_log_nor_the_memory(isolated_dds, ros, tmp_path: Path,
+                                                                monkeypatch) -> None:
+    # The release build, the one users run (launch_scripts/setup.sh builds it): an unoptimised
+    # build's peak grew by 37 MiB here with the patch in (30 -> 68 MiB), the release build's by 0.1.
+    if not os.environ.get("BAGGER_BIN"):
+        monkeypatch.setenv("BAGGER_BIN", str(Path(__file__).resolve().parents[2] / "target" / "release" / "bagger"))
     sim = ScriptedSim()
     arb, _ = start_nodes(sim, tmp_path, novice=False)
     try:
@@ -118,7 +126,7 @@ def test_an_80_mb_command_neither_floods_the_log_nor_the_memory(isolated_dds, ro
         if os.environ.get("BAGGER_SIZE_REPORT"):
             Path(os.environ["BAGGER_SIZE_REPORT"]).write_text(json.dumps(figures, indent=1))
         assert figures["error_lines"] <= MAX_ERROR_LINES, error_lines[:5]
-        assert figures["hwm_after_kb"] <= MAX_RSS_KB, figures
+        assert figures["hwm_after_kb"] - figures["hwm_before_kb"] <= MAX_RSS_GROWTH_KB, figures
         # The 80 MB one is dropped by RustDDS (one warning), the 70 000-element one refused by
         # the decoder (a malformed message in /diagnostics).
         assert 1 <= figures["dropped_sample_warnings"] <= 2, figures
