@@ -26,7 +26,6 @@ from conftest import ROOT
 from sim_bridge.ros_common import QOS_COMMAND, QOS_DECISION, QOS_OBSERVATION
 
 BAGGER = ROOT / "target" / "release" / "bagger"
-PARAMS = ROOT / "config" / "reacher.yaml"
 
 
 def arbiter_available() -> str | None:
@@ -157,39 +156,40 @@ def logs(tmp: Path) -> str:
     return "\n".join(f"--- {p.name}\n{p.read_text()[-2500:]}" for p in sorted(tmp.glob("*.log")))
 
 
-def ros_args(ns: str, *params: str) -> list[str]:
-    """`--ros-args` for the loop's nodes: the namespace, the Reacher params file, then `-p`s."""
+def ros_args(ns: str, *params: str, task: str = "reacher") -> list[str]:
+    """`--ros-args` for the loop's nodes: the namespace, the task's params file, then `-p`s."""
     out = ["--ros-args", "-r", f"__ns:={ns}"]
-    if PARAMS.is_file():
-        out += ["--params-file", str(PARAMS)]
+    params_file = ROOT / "config" / f"{task}.yaml"
+    if params_file.is_file():
+        out += ["--params-file", str(params_file)]
     for p in params:
         out += ["-p", p]
     return out
 
 
 def start_arbiter(tmp: Path, ns: str, *args, params: tuple = (), prefix: tuple = (),
-                  name: str = "arbiter") -> subprocess.Popen:
-    """`bagger arbiter ARGS` (after `prefix`, e.g. a wrapper that mounts its disk)."""
+                  name: str = "arbiter", task: str = "reacher") -> subprocess.Popen:
+    """`bagger arbiter ARGS` (after `prefix`, e.g. a wrapper that mounts its disk), lockstep."""
     return spawn([*prefix, BAGGER, "arbiter", *args,
-                  *ros_args(ns, "mode:=lockstep", "seed:=0", "obs_dim:=10", "act_dim:=2", *params)],
+                  *ros_args(ns, "mode:=lockstep", "seed:=0", *params, task=task)],
                  tmp / f"{name}.log")
 
 
-def start_peers(tmp: Path, ns: str, expert_args: tuple = ()) -> list[subprocess.Popen]:
-    """`bagger novice` and the Reacher expert."""
+def start_peers(tmp: Path, ns: str, expert_args: tuple = (), task: str = "reacher") -> list[subprocess.Popen]:
+    """`bagger novice` and the task's expert."""
     return [
-        spawn([BAGGER, "novice", *ros_args(ns)], tmp / "novice.log"),
-        spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "reacher", *expert_args,
+        spawn([BAGGER, "novice", *ros_args(ns, task=task)], tmp / "novice.log"),
+        spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", task, *expert_args,
                "--ros-args", "-r", f"__ns:={ns}"], tmp / "expert.log"),
     ]
 
 
 def run_sim(tmp: Path, ns: str, episodes: int, *extra, seed: int = 100, name: str = "sim",
-            timeout: float = 300) -> tuple[int | None, Path]:
-    """Runs the Reacher sim for `episodes` (lockstep unless `extra` says otherwise); returns its
+            timeout: float = 300, task: str = "reacher") -> tuple[int | None, Path]:
+    """Runs the task's sim for `episodes` (lockstep unless `extra` says otherwise); returns its
     exit code (None: it did not finish in `timeout`) and its metrics CSV."""
     csv = tmp / f"{name}.csv"
-    sim = spawn([sys.executable, "-m", "sim_bridge", "sim", "--task", "reacher",
+    sim = spawn([sys.executable, "-m", "sim_bridge", "sim", "--task", task,
                  "--episodes", str(episodes), "--seed", str(seed), "--subscribers", "3",
                  "--csv", csv, *extra, "--ros-args", "-r", f"__ns:={ns}"], tmp / f"{name}.log")
     try:
@@ -201,7 +201,7 @@ def run_sim(tmp: Path, ns: str, episodes: int, *extra, seed: int = 100, name: st
 
 
 def start_loop(tmp: Path, ns: str, *arbiter_args, params: tuple = (), prefix: tuple = (),
-               expert_args: tuple = (), before_start=None) -> list[subprocess.Popen]:
+               expert_args: tuple = (), before_start=None, task: str = "reacher") -> list[subprocess.Popen]:
     """Starts the arbiter, the novice and the expert once: [arbiter, novice, expert].
     `before_start` runs before the start (e.g. to make the recording directory).
 
@@ -211,8 +211,8 @@ def start_loop(tmp: Path, ns: str, *arbiter_args, params: tuple = (), prefix: tu
     line (the test's own checks then say what that cost) instead of starting the nodes again."""
     if before_start is not None:
         before_start()
-    procs = [start_arbiter(tmp, ns, *arbiter_args, params=params, prefix=prefix),
-             *start_peers(tmp, ns, expert_args)]
+    procs = [start_arbiter(tmp, ns, *arbiter_args, params=params, prefix=prefix, task=task),
+             *start_peers(tmp, ns, expert_args, task=task)]
     log = tmp / "arbiter.log"
     if not expert_matched(log, timeout_s=60.0):
         print(f"[loop] the arbiter announced without matching the expert's publisher ({log})")

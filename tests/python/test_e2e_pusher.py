@@ -10,54 +10,18 @@ version rises after each episode and gates the next; the safety columns are in m
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from collections import Counter
 from pathlib import Path
 
 import pytest
 
-from conftest import ROOT
-from loop_harness import (
-    BAGGER,
-    Listener,
-    arbiter_available,
-    expert_matched,
-    logs,
-    spawn,
-    stop,
-)
+from loop_harness import Listener, arbiter_available, logs, run_sim, start_loop, stop
 from sim_bridge.metrics import read_metrics
 
 EPISODES = 2
 SEED = 1000
 STEPS = 100
 NS = "/e2e_pusher"
-PARAMS = ROOT / "config" / "pusher.yaml"
-
-
-def _ros_args(*params: str) -> list[str]:
-    out = ["--ros-args", "-r", f"__ns:={NS}", "--params-file", str(PARAMS)]
-    for p in params:
-        out += ["-p", p]
-    return out
-
-
-def _start(tmp: Path) -> list[subprocess.Popen]:
-    """One start, no restarts: the arbiter rebuilds its DDS side itself when the expert does not
-    match in time (docs/BENCHMARKS.md, Startup)."""
-    record = tmp / "record"
-    record.mkdir()
-    procs = [
-        spawn([BAGGER, "arbiter", "--record-dir", record,
-               *_ros_args("mode:=lockstep", "seed:=0")], tmp / "arbiter.log"),
-        spawn([BAGGER, "novice", *_ros_args()], tmp / "novice.log"),
-        spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "pusher",
-               "--ros-args", "-r", f"__ns:={NS}"], tmp / "expert.log"),
-    ]
-    if not expert_matched(tmp / "arbiter.log", timeout_s=60.0):
-        print("[e2e_pusher] the arbiter announced without matching the expert's publisher")
-    return procs
 
 
 @pytest.fixture
@@ -65,7 +29,7 @@ def loop(isolated_dds, tmp_path: Path):
     why = arbiter_available()
     if why:
         pytest.skip(why)
-    procs = _start(tmp_path)
+    procs = start_loop(tmp_path, NS, "--record-dir", tmp_path / "record", task="pusher")
     listener = Listener(NS)
     try:
         yield tmp_path, listener, procs
@@ -78,17 +42,8 @@ def loop(isolated_dds, tmp_path: Path):
 def test_two_pusher_episodes_through_the_real_nodes(loop) -> None:
     tmp, listener, procs = loop
     assert listener.wait_for_arbiter(60), "the arbiter never published command/decision\n" + logs(tmp)
-    csv = tmp / "metrics.csv"
-    sim = spawn([sys.executable, "-m", "sim_bridge", "sim", "--task", "pusher",
-                 "--episodes", str(EPISODES), "--seed", str(SEED), "--first-episode", "0",
-                 "--subscribers", "3", "--csv", csv, "--ros-args", "-r", f"__ns:={NS}"],
-                tmp / "sim.log")
-    try:
-        rc = sim.wait(timeout=300)
-    except subprocess.TimeoutExpired:
-        stop(sim)
-        pytest.fail(f"the loop did not finish {EPISODES} episodes in 300 s\n" + logs(tmp))
-    assert rc == 0, logs(tmp)
+    rc, csv = run_sim(tmp, NS, EPISODES, "--first-episode", "0", seed=SEED, task="pusher")
+    assert rc == 0, f"the loop did not finish {EPISODES} episodes (rc {rc})\n" + logs(tmp)
     for p in procs:
         assert p.poll() is None, f"{p.args[:2]} died during the run\n" + logs(tmp)
 
