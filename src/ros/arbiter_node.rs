@@ -156,8 +156,8 @@ pub struct ArbiterNode {
     last_retrain_s: f64,
     /// Acknowledged (durable) queries, the resumed ones included.
     queries_total: u64,
-    labels_unrecorded: u64,
-    episode_unrecorded: u64,
+    /// The recorder's lost-label count when the current episode began (its END logs the rest).
+    lost_before_episode: u64,
     last_source: Option<Source>,
     last_obs: Option<Instant>,
     last_novice: Option<Instant>,
@@ -240,8 +240,7 @@ impl ArbiterNode {
             last_episode_processed,
             last_retrain_s: 0.0,
             queries_total: data.len() as u64,
-            labels_unrecorded: 0,
-            episode_unrecorded: 0,
+            lost_before_episode: 0,
             last_source: None,
             last_obs: None,
             last_novice: None,
@@ -343,8 +342,9 @@ impl ArbiterNode {
             episode: ev.episode,
             episode_return: Some(ev.episode_return),
             stats,
-            unrecorded: std::mem::take(&mut self.episode_unrecorded),
+            unrecorded: self.rec.lost() - self.lost_before_episode,
         });
+        self.lost_before_episode = self.rec.lost();
         let processed = i64::from(ev.episode);
         let nothing_to_learn = self.data.len() < self.min_samples()
             || (self.settings.gate.gate == GateKind::ExpertOnly
@@ -491,14 +491,14 @@ impl ArbiterNode {
             expert_age: self.last_expert.map(|t| now - t),
             malformed_messages: self.malformed,
             recording: &rec_state,
-            labels_unrecorded: self.labels_unrecorded,
+            labels_unrecorded: self.rec.lost(),
             previous_labels_unrecorded: self.prev_unrecorded,
             last_latency: self.last_latency,
             max_latency: (self.max_latency > Duration::ZERO).then_some(self.max_latency),
         };
         out.diagnostics(diagnostics::build(&snap));
         self.prev_counters = self.arb.counters().clone();
-        self.prev_unrecorded = self.labels_unrecorded;
+        self.prev_unrecorded = self.rec.lost();
     }
 
     /// Decides the open step with what has arrived, closes the recording.
@@ -510,7 +510,7 @@ impl ArbiterNode {
             "stopped after {} steps, {} queries ({} labels could not be recorded)",
             self.arb.counters().steps,
             self.queries_total,
-            self.labels_unrecorded
+            self.rec.lost()
         );
     }
 
@@ -525,8 +525,10 @@ impl ArbiterNode {
     pub fn queries_total(&self) -> u64 {
         self.queries_total
     }
+    /// Labels the gate wanted that could not be recorded: the recorder's count (it is asked
+    /// for every label while a recording directory is configured).
     pub fn labels_unrecorded(&self) -> u64 {
-        self.labels_unrecorded
+        self.rec.lost()
     }
     pub fn recording(&self) -> &RecordingState {
         &self.rec.state
@@ -567,7 +569,7 @@ impl ArbiterNode {
             gate: self.arb.gate_name().to_owned(),
             predictor: self.settings.predictor.clone(),
             recording_ok: !matches!(self.rec.state, RecordingState::Failed { .. }),
-            labels_unrecorded: self.labels_unrecorded,
+            labels_unrecorded: self.rec.lost(),
             observations_refused: self.arb.counters().refused_observations,
         }
     }
@@ -608,8 +610,6 @@ impl ArbiterNode {
                 }
             } else {
                 decision.query = false;
-                self.labels_unrecorded += 1;
-                self.episode_unrecorded += 1;
             }
         }
         self.rec.decision(&decision);
