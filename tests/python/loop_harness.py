@@ -7,6 +7,7 @@ the same loop)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -16,6 +17,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import pytest
 import rclpy
 from bagger_msgs.msg import Command, Decision, Observation
 from rclpy.executors import SingleThreadedExecutor
@@ -221,3 +223,20 @@ def start_loop(tmp: Path, ns: str, *arbiter_args, params: tuple = (), prefix: tu
     if rebuilds:
         print(f"[loop] the arbiter rebuilt its DDS side {rebuilds} time(s) at start")
     return procs
+
+
+@contextlib.contextmanager
+def running_loop(tmp: Path, ns: str, *arbiter_args, task: str = "reacher"):
+    """The loop started once (`start_loop`) with a Listener on `ns`: yields (procs, listener),
+    and stops everything after. Skips the test when the release binary has no arbiter."""
+    why = arbiter_available()
+    if why:
+        pytest.skip(why)
+    procs = start_loop(tmp, ns, *arbiter_args, task=task)
+    listener = Listener(ns)
+    try:
+        yield procs, listener
+    finally:
+        listener.close()
+        for p in procs:
+            stop(p)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from loop_harness import Listener, arbiter_available, logs, run_sim, start_loop, stop
+from loop_harness import logs, run_sim, running_loop
 from sim_bridge.metrics import read_metrics
 
 EPISODES = 2
@@ -26,17 +26,8 @@ NS = "/e2e_pusher"
 
 @pytest.fixture
 def loop(isolated_dds, tmp_path: Path):
-    why = arbiter_available()
-    if why:
-        pytest.skip(why)
-    procs = start_loop(tmp_path, NS, "--record-dir", tmp_path / "record", task="pusher")
-    listener = Listener(NS)
-    try:
+    with running_loop(tmp_path, NS, "--record-dir", tmp_path / "record", task="pusher") as (procs, listener):
         yield tmp_path, listener, procs
-    finally:
-        listener.close()
-        for p in procs:
-            stop(p)
 
 
 def test_two_pusher_episodes_through_the_real_nodes(loop) -> None:

@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 from bagger_msgs.msg import Decision
 
-from loop_harness import Listener, arbiter_available, logs, spawn, start_loop, stop
+from loop_harness import logs, running_loop, spawn, stop
 from sim_bridge.__main__ import rollout_expert
 from sim_bridge.bags import mcap_files, read_queries
 from sim_bridge.metrics import read_metrics
@@ -39,20 +39,11 @@ NS = "/e2e_reacher"
 
 @pytest.fixture
 def loop(isolated_dds, tmp_path: Path):
-    why = arbiter_available()
-    if why:
-        pytest.skip(why)
     record = tmp_path / "record"
     record.mkdir()
     # One start: the arbiter recovers a missed discovery by itself (loop_harness.start_loop).
-    procs = start_loop(tmp_path, NS, "--record-dir", record)
-    listener = Listener(NS)
-    try:
+    with running_loop(tmp_path, NS, "--record-dir", record) as (procs, listener):
         yield tmp_path, record, listener, procs
-    finally:
-        listener.close()
-        for p in procs:
-            stop(p)
 
 
 def test_five_reacher_episodes_through_the_real_nodes(loop) -> None:
