@@ -421,19 +421,19 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 // handled before it.
                 Some(r) = episode_stream.next() => match r {
                     Ok((ev, _)) => arb.on_episode(ev, Instant::now(), &mut out),
-                    Err(e) => arb.on_malformed("episode event", &format!("{e:?}")),
+                    Err(e) => arb.on_malformed("episode event", &e),
                 },
                 Some(r) = obs_stream.next() => match r {
                     Ok((o, _)) => arb.on_observation(o, Instant::now(), &mut out),
-                    Err(e) => arb.on_malformed("observation", &format!("{e:?}")),
+                    Err(e) => arb.on_malformed("observation", &e),
                 },
                 Some(r) = expert_stream.next() => match r {
                     Ok((c, _)) => arb.on_expert(c, Instant::now(), &mut out),
-                    Err(e) => arb.on_malformed("expert command", &format!("{e:?}")),
+                    Err(e) => arb.on_malformed("expert command", &e),
                 },
                 Some(r) = novice_stream.next() => match r {
                     Ok((c, _)) => arb.on_novice(c, Instant::now(), &mut out),
-                    Err(e) => arb.on_malformed("novice command", &format!("{e:?}")),
+                    Err(e) => arb.on_malformed("novice command", &e),
                 },
                 _ = sleep => arb.on_deadline(Instant::now(), &mut out),
                 Some(t) = train_rx.recv() => arb.on_trained(t, &mut out),

@@ -297,12 +297,13 @@ impl ArbiterNode {
     }
 
     /// A message that could not be decoded (`what`: which input).
-    pub fn on_malformed(&mut self, what: &str, error: &str) {
+    /// `error` is formatted only for the lines that are logged.
+    pub fn on_malformed(&mut self, what: &str, error: &dyn std::fmt::Debug) {
         self.malformed += 1;
         // One line per 100 (a flood of broken messages must not flood the log).
         if self.malformed % 100 == 1 {
             log::warn!(
-                "unreadable {what} ({} malformed so far): {error}",
+                "unreadable {what} ({} malformed so far): {error:?}",
                 self.malformed
             );
         }
@@ -328,7 +329,7 @@ impl ArbiterNode {
                 self.rec.episode(&ev);
             }
             EpisodeEvent::END => self.end_episode(ev, now, out),
-            other => self.on_malformed("episode event", &format!("unknown kind {other}")),
+            other => self.on_malformed("episode event", &format_args!("unknown kind {other}")),
         }
     }
 
