@@ -368,12 +368,13 @@ impl Arbiter {
     pub fn on_observation(&mut self, obs: Observation, now: Instant) -> Vec<Outcome> {
         let id = (obs.episode, obs.step);
         let mut out = Vec::new();
-        if let Some(why) = self.refusal(id) {
+        // The step being decided, else the last one decided.
+        let last_seen = self.pending.as_ref().map(|p| p.id).or(self.last_done);
+        if let Some(why) = self.refusal(id, last_seen) {
             out.push(self.refuse(&obs, why));
             return out;
         }
         // The last step seen of this episode: a gap after it is steps never observed.
-        let last_seen = self.pending.as_ref().map(|p| p.id).or(self.last_done);
         if let Some((e, s)) = last_seen {
             if e == id.0 && id.1 > s + 1 {
                 self.counters.skipped_steps += u64::from(id.1 - s - 1);
@@ -431,9 +432,8 @@ impl Arbiter {
     /// or was never announced by a START (a robot that does not send episode events). So a
     /// glitched episode number in the middle of an announced episode is refused. A refused
     /// observation changes nothing.
-    fn refusal(&self, id: StepId) -> Option<Refusal> {
+    fn refusal(&self, id: StepId, reference: Option<StepId>) -> Option<Refusal> {
         let window = self.cfg.step_window;
-        let reference = self.pending.as_ref().map(|p| p.id).or(self.last_done);
         let started = self.started == Some(id.0);
         let Some((e, s)) = reference else {
             // Nothing seen yet (or a START reset it): the start of an episode.
