@@ -157,7 +157,7 @@ if [[ $DO_PY -eq 1 ]]; then
             run_logged "$BUILD/msg-make.log" make -j"$(nproc)"
             run_logged "$BUILD/msg-install.log" make install
         )
-        HOME="${HOME:-$ROOT}" "$VENV/bin/python" -c 'from bagger_msgs.msg import Observation, Command, Decision, EpisodeEvent, ArbiterStatus, PolicyUpdate, QueriedSample' \
+        HOME="${HOME:-$ROOT}" "$VENV/bin/python" -c 'from bagger_msgs.msg import Observation, Command, Decision, EpisodeEvent, ArbiterStatus, PolicyUpdate, QueriedSample, ExpertRequest, Handover' \
             || die "bagger_msgs was built but cannot be imported (see $BUILD/msg-*.log)"
         stamp_set msg "$MSG_HASH"
     else

@@ -13,6 +13,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ArbiterStatus.msg"
   "msg/PolicyUpdate.msg"
   "msg/QueriedSample.msg"
+  "msg/ExpertRequest.msg"
+  "msg/Handover.msg"
   DEPENDENCIES std_msgs
 )
 
