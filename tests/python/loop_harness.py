@@ -187,12 +187,14 @@ def start_peers(tmp: Path, ns: str, expert_args: tuple = (), task: str = "reache
 
 
 def run_sim(tmp: Path, ns: str, episodes: int, *extra, seed: int = 100, name: str = "sim",
-            timeout: float = 300, task: str = "reacher") -> tuple[int | None, Path]:
+            timeout: float = 300, task: str = "reacher", subscribers: int = 3) -> tuple[int | None, Path]:
     """Runs the task's sim for `episodes` (lockstep unless `extra` says otherwise); returns its
-    exit code (None: it did not finish in `timeout`) and its metrics CSV."""
+    exit code (None: it did not finish in `timeout`) and its metrics CSV. The sim starts once
+    `subscribers` readers of its observations matched (arbiter, novice, expert; 4 when a
+    Listener must see every observation: it would miss those published before it matched)."""
     csv = tmp / f"{name}.csv"
     sim = spawn([sys.executable, "-m", "sim_bridge", "sim", "--task", task,
-                 "--episodes", str(episodes), "--seed", str(seed), "--subscribers", "3",
+                 "--episodes", str(episodes), "--seed", str(seed), "--subscribers", str(subscribers),
                  "--csv", csv, *extra, "--ros-args", "-r", f"__ns:={ns}"], tmp / f"{name}.log")
     try:
         rc = sim.wait(timeout=timeout)

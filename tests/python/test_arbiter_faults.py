@@ -83,7 +83,9 @@ def test_a_glitched_observation_is_refused_and_the_run_goes_on(loop, tmp_path: P
             lst.publish_observation(2, GLITCH_STEP, m.data)
 
     listener.on_observation(glitch)
-    rc, csv = run_sim(tmp_path, NS, 4, "--first-episode", "0", "--step-timeout", "5")
+    # subscribers=4: the sim waits for the listener's observation reader too (on a loaded CI
+    # machine it matched after episode 2 step 4 had gone by, and the glitch was never sent).
+    rc, csv = run_sim(tmp_path, NS, 4, "--first-episode", "0", "--step-timeout", "5", subscribers=4)
     assert rc == 0, logs(tmp_path)
     assert injected, "the glitch was published"
     rows = read_metrics(csv)
