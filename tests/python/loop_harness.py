@@ -53,6 +53,9 @@ class Listener:
         self.command_data: dict = {}
         self.decisions: list[Decision] = []
         self.observations: list[tuple[int, int]] = []
+        # When this process saw each observation and its first command (time.monotonic()).
+        self.observation_times: dict[tuple[int, int], float] = {}
+        self.command_times: dict[tuple[int, int], float] = {}
         self._lock = threading.Lock()
         self._on_observation = None
         # A deep reader history: lockstep runs at a few ms per step and this Python executor can
@@ -81,7 +84,9 @@ class Listener:
         self.obs_pub.publish(o)
 
     def _on_cmd(self, m: Command) -> None:
+        now = time.monotonic()
         with self._lock:
+            self.command_times.setdefault((m.episode, m.step), now)
             self.commands[(m.episode, m.step)] += 1
             self.command_data[(m.episode, m.step)] = list(m.data)
 
@@ -90,7 +95,9 @@ class Listener:
             self.decisions.append(m)
 
     def _on_obs(self, m: Observation) -> None:
+        now = time.monotonic()
         with self._lock:
+            self.observation_times.setdefault((m.episode, m.step), now)
             self.observations.append((m.episode, m.step))
         if self._on_observation is not None:
             self._on_observation(self, m)

@@ -225,7 +225,7 @@ def test_in_real_time_the_fallback_is_on_time(loop, tmp_path: Path) -> None:
     assert rc == 0, logs(tmp_path)
     kill9(procs[2])
     rc, csv = run_sim(tmp_path, NS, 1, "--first-episode", "1", "--mode", "realtime",
-                      "--wait-topics", "novice/command", "--subscribers", "2", name="sim2")
+                      "--wait-topics", "novice/command", subscribers=3, name="sim2")
     assert rc == 0, logs(tmp_path)
     row = read_metrics(csv)[0]
     fallback = [d for d in listener.decisions if d.episode == 1 and d.source == Decision.SOURCE_FALLBACK]
@@ -234,8 +234,13 @@ def test_in_real_time_the_fallback_is_on_time(loop, tmp_path: Path) -> None:
     assert fallback, "no fallback without an expert"
     for d in fallback:
         assert listener.command_data[(d.episode, d.step)] == [0.0, 0.0]
-    # The sim counts a command late when it comes after its tick: with the deadline at 15 ms of
-    # 20, only the scheduling of two loaded cores can make one late (0 of 50 on a quiet machine,
-    # at most 3 of 50 measured with the test suite and two more builds running); with the
-    # deadline at 500 ms all 50 are (checked by hand with step_deadline_ms:=500).
-    assert int(row["late_commands"]) <= 5, row
+    # The sim counts a command late when it comes after its 20 ms tick. With the deadline at 15 ms
+    # only scheduling makes one late: 0 of 50 on a quiet machine, 10-12 of 50 at load average 13
+    # (six builds beside the suite). With the deadline past the period (step_deadline_ms:=400,
+    # checked by hand) all 50 are late: each fallback then goes out when the next observation
+    # comes. Fewer than half late separates the two under any load seen here.
+    waits = sorted(listener.command_times[k] - listener.observation_times[k]
+                   for k in ((d.episode, d.step) for d in fallback) if k in listener.observation_times)
+    if waits:
+        print(f"median wait from observation to fallback command: {1000 * waits[len(waits) // 2]:.1f} ms")
+    assert int(row["late_commands"]) < int(row["length"]) // 2, row
