@@ -469,6 +469,79 @@ bagger_msg!(
     ]
 );
 
+/// bagger_msgs/ExpertRequest: the arbiter asks the expert for its action in one state
+/// (`expert_mode: on_demand`); the expert answers with a [`Command`] of the same (episode, step).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ExpertRequest {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    #[serde(deserialize_with = "bounded::vec")]
+    pub data: Vec<f64>,
+    /// [`ExpertRequest::REASON_QUERY`] or [`ExpertRequest::REASON_LABEL`].
+    #[serde(deserialize_with = "bounded::string")]
+    pub reason: String,
+}
+impl ExpertRequest {
+    /// The expert's action goes to the robot (and is a query when the gate says so).
+    pub const REASON_QUERY: &'static str = "query";
+    /// The novice acts; the expert's action is a training label only (DAgger).
+    pub const REASON_LABEL: &'static str = "label";
+}
+bagger_msg!(
+    ExpertRequest,
+    "ExpertRequest.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("uint32", "episode"),
+        ("uint32", "step"),
+        ("float64[]", "data"),
+        ("string", "reason"),
+    ]
+);
+
+/// bagger_msgs/Handover: who is in control of the robot, and why; latched on
+/// `arbiter/handover`, published when it changes.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Handover {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    pub in_control: u8,
+    #[serde(deserialize_with = "bounded::string")]
+    pub reason: String,
+    pub ucb: f64,
+    pub tau: f64,
+}
+impl Handover {
+    pub const IN_CONTROL_NOVICE: u8 = 0;
+    pub const IN_CONTROL_EXPERT: u8 = 1;
+    pub const IN_CONTROL_SAFE: u8 = 2;
+
+    /// Who is in control when `source` acted (a refused observation changes nothing: `None`).
+    pub fn in_control_of(source: Source) -> Option<u8> {
+        match source {
+            Source::Novice => Some(Handover::IN_CONTROL_NOVICE),
+            Source::Expert => Some(Handover::IN_CONTROL_EXPERT),
+            Source::Fallback => Some(Handover::IN_CONTROL_SAFE),
+            Source::Refused => None,
+        }
+    }
+}
+bagger_msg!(
+    Handover,
+    "Handover.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("uint32", "episode"),
+        ("uint32", "step"),
+        ("uint8", "in_control"),
+        ("string", "reason"),
+        ("float64", "ucb"),
+        ("float64", "tau"),
+    ]
+);
+
 // ---- Standard messages other people's robots publish, and /diagnostics ----
 
 const MULTI_ARRAY_DIMENSION_DEF: &str = "\
@@ -749,6 +822,8 @@ mod tests {
         check::<ArbiterStatus>();
         check::<PolicyUpdate>();
         check::<QueriedSample>();
+        check::<ExpertRequest>();
+        check::<Handover>();
         check::<Float64MultiArray>();
         check::<JointState>();
         check::<DiagnosticArray>();
@@ -773,6 +848,8 @@ mod tests {
             ArbiterStatus::NAME,
             PolicyUpdate::NAME,
             QueriedSample::NAME,
+            ExpertRequest::NAME,
+            Handover::NAME,
         ];
         known.sort();
         assert_eq!(names, known);
@@ -846,6 +923,19 @@ mod tests {
             ..QueriedSample::default()
         };
         assert!(decode::<QueriedSample>(&encode(&q)).is_err());
+        let r = ExpertRequest {
+            data: vec![0.0; limits::MAX_SEQUENCE_LEN + 1],
+            ..ExpertRequest::default()
+        };
+        assert!(decode::<ExpertRequest>(&encode(&r)).is_err());
+        let r = ExpertRequest {
+            episode: 3,
+            step: 4,
+            data: vec![0.5; 11],
+            reason: ExpertRequest::REASON_LABEL.into(),
+            ..ExpertRequest::default()
+        };
+        assert_eq!(decode::<ExpertRequest>(&encode(&r)).expect("round trip"), r);
         let j = JointState {
             name: vec![String::new(); limits::MAX_SEQUENCE_LEN + 1],
             ..JointState::default()
@@ -879,6 +969,16 @@ mod tests {
             ..Decision::default()
         };
         assert!(decode::<Decision>(&encode(&d)).is_err());
+        let h = Handover {
+            reason: "r".repeat(limits::MAX_STRING_BYTES + 1),
+            ..Handover::default()
+        };
+        assert!(decode::<Handover>(&encode(&h)).is_err());
+        let r = ExpertRequest {
+            reason: "r".repeat(limits::MAX_STRING_BYTES + 1),
+            ..ExpertRequest::default()
+        };
+        assert!(decode::<ExpertRequest>(&encode(&r)).is_err());
     }
 
     #[test]

@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use bagger::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, DiagnosticStatus, EpisodeEvent, Header,
-    Observation, PolicyUpdate, Source,
+    ArbiterStatus, Command, Decision, DiagnosticArray, DiagnosticStatus, EpisodeEvent,
+    ExpertRequest, Handover, Header, Observation, PolicyUpdate, Source,
 };
 use bagger::record::{read_queries, resume, Resume};
 use bagger::ros::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob};
@@ -32,6 +32,8 @@ struct Captured {
     policies: Vec<PolicyUpdate>,
     diagnostics: Vec<DiagnosticArray>,
     jobs: Vec<TrainJob>,
+    requests: Vec<ExpertRequest>,
+    handovers: Vec<Handover>,
     /// Command and decision (episode, step, kind) in the order they were handed out.
     order: Vec<(u32, u32, &'static str)>,
 }
@@ -56,6 +58,12 @@ impl Outputs for Captured {
     }
     fn train(&mut self, job: TrainJob) {
         self.jobs.push(job);
+    }
+    fn expert_request(&mut self, r: ExpertRequest) {
+        self.requests.push(r);
+    }
+    fn handover(&mut self, h: Handover) {
+        self.handovers.push(h);
     }
 }
 
@@ -381,6 +389,15 @@ fn a_dead_expert_gets_the_zero_torque_fallback() {
         .filter(|d| d.source == Source::Fallback.code())
         .count();
     assert_eq!(fb, 3);
+    // Streamed: nothing asked; in control: the expert, then the safe command (one change).
+    assert!(out.requests.is_empty());
+    let who: Vec<u8> = out.handovers.iter().map(|h| h.in_control).collect();
+    assert_eq!(
+        who,
+        [Handover::IN_CONTROL_EXPERT, Handover::IN_CONTROL_SAFE]
+    );
+    assert_eq!(out.handovers[1].step, 2);
+    assert_eq!(out.handovers[1].reason, "expert_missing");
 }
 
 #[test]

@@ -17,6 +17,15 @@
 //!    hold) acts.
 //! 4. A newer observation closes a step still open: what has not arrived by then is missing.
 //!
+//! With the expert on demand ([`ExpertMode::OnDemand`]) the expert computes nothing unasked: in
+//! step 3, once the gate has decided that the step needs the expert (it acts, or its label is
+//! wanted), the arbiter queues one [`ExpertAsk`] ([`Arbiter::take_asks`]) and waits for the
+//! answer exactly as it waits for a streamed command. The gate's inputs do not depend on the
+//! expert's command (only on whether a rejected one arrived), so the decisions are those of
+//! stream mode whenever the expert answers. While the answer is pending past the step's
+//! deadline (real time) the fallback acts, and a `hold` fallback then never re-sends a novice
+//! command the gate has just overruled (zero instead).
+//!
 //! Nothing here blocks, sleeps or allocates per step beyond the messages it returns.
 
 pub mod validate;
@@ -84,6 +93,62 @@ impl Fallback {
     }
 }
 
+/// How the expert is asked (the `expert_mode` parameter).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ExpertMode {
+    /// The expert computes a command for every observation; the arbiter uses what it needs.
+    #[default]
+    Stream,
+    /// The arbiter asks the expert ([`ExpertAsk`]) only where the gate needs it.
+    OnDemand,
+}
+
+impl ExpertMode {
+    pub fn parse(s: &str) -> Option<ExpertMode> {
+        match s {
+            "stream" => Some(ExpertMode::Stream),
+            "on_demand" | "on-demand" => Some(ExpertMode::OnDemand),
+            _ => None,
+        }
+    }
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ExpertMode::Stream => "stream",
+            ExpertMode::OnDemand => "on_demand",
+        }
+    }
+}
+
+/// Why the expert is asked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AskReason {
+    /// Its action goes to the robot (the gate sent the expert, or the state or the novice's
+    /// command is unusable).
+    Query,
+    /// The novice acts; the expert's action is a training label only (DAgger).
+    Label,
+}
+
+impl AskReason {
+    /// The ExpertRequest message's `reason`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            AskReason::Query => "query",
+            AskReason::Label => "label",
+        }
+    }
+}
+
+/// One request to the expert (on demand): its action in the state of `(episode, step)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExpertAsk {
+    pub episode: u32,
+    pub step: u32,
+    /// The observation the step is gated on.
+    pub state: Vec<f64>,
+    pub reason: AskReason,
+}
+
 /// The arbiter's settings.
 #[derive(Debug, Clone)]
 pub struct ArbiterConfig {
@@ -116,6 +181,9 @@ pub struct Outcome {
     pub query: Option<QueriedSample>,
     /// Time from the observation's arrival to this outcome.
     pub latency: Duration,
+    /// On demand: the expert was asked for this step (its answer came, or it was still
+    /// pending when the step was decided).
+    pub expert_asked: bool,
 }
 
 impl Outcome {
@@ -145,6 +213,8 @@ pub struct Counters {
     pub stale_commands: u64,
     pub duplicate_commands: u64,
     pub early_commands_dropped: u64,
+    /// Requests sent to the expert (on demand).
+    pub expert_requests: u64,
 }
 
 /// What one episode looked like, for the log line.
@@ -203,6 +273,8 @@ struct Pending {
     probed: bool,
     /// The model gating this step: the one current when its observation arrived.
     model: Option<Arc<Model>>,
+    /// On demand: the expert was asked for this step.
+    asked: bool,
 }
 
 /// The per-step state machine. See the module docs.
@@ -215,6 +287,11 @@ pub struct Arbiter {
     early_expert: BTreeMap<StepId, Command>,
     last_done: Option<StepId>,
     last_command: Option<(u32, Vec<f64>)>,
+    /// The last command sent was the novice's.
+    last_was_novice: bool,
+    expert_mode: ExpertMode,
+    /// Requests to the expert not yet handed out ([`Arbiter::take_asks`]).
+    asks: Vec<ExpertAsk>,
     counters: Counters,
     episode: EpisodeStats,
     episode_id: Option<u32>,
@@ -262,6 +339,9 @@ impl Arbiter {
             early_expert: BTreeMap::new(),
             last_done: None,
             last_command: None,
+            last_was_novice: false,
+            expert_mode: ExpertMode::Stream,
+            asks: Vec::new(),
             counters: Counters::default(),
             episode: EpisodeStats::default(),
             episode_id: None,
@@ -276,6 +356,22 @@ impl Arbiter {
 
     pub fn counters(&self) -> &Counters {
         &self.counters
+    }
+
+    /// Streamed expert (the default) or asked on demand.
+    pub fn set_expert_mode(&mut self, mode: ExpertMode) {
+        self.expert_mode = mode;
+    }
+
+    pub fn expert_mode(&self) -> ExpertMode {
+        self.expert_mode
+    }
+
+    /// The requests to the expert queued since the last call (on demand), oldest first: each
+    /// step is asked for at most once. The caller sends them before anything else it got from
+    /// the same event.
+    pub fn take_asks(&mut self) -> Vec<ExpertAsk> {
+        std::mem::take(&mut self.asks)
     }
 
     pub fn gate_name(&self) -> &'static str {
@@ -413,6 +509,7 @@ impl Arbiter {
             decided: None,
             probed: false,
             model: self.model.clone(),
+            asked: false,
         });
         if let Some(c) = novice {
             self.fill_novice(c);
@@ -493,6 +590,7 @@ impl Arbiter {
             },
             query: None,
             latency: Duration::ZERO,
+            expert_asked: false,
         }
     }
 
@@ -624,6 +722,7 @@ impl Arbiter {
         if p.obs_problem.is_some() {
             // No gate on a broken state: the expert if valid, else the fallback.
             if !expert_done {
+                self.ask(AskReason::Query);
                 return None;
             }
             return self.complete(now, None);
@@ -671,10 +770,36 @@ impl Arbiter {
         let novice_acts = d.actor == Actor::Novice && p.novice.valid().is_some();
         let needs_expert = !novice_acts || d.query;
         if needs_expert && !expert_done {
+            self.ask(if novice_acts {
+                AskReason::Label
+            } else {
+                AskReason::Query
+            });
             return None;
         }
         let d = *d;
         self.complete(now, Some(d))
+    }
+
+    /// On demand: asks the expert for the open step, once.
+    fn ask(&mut self, reason: AskReason) {
+        if self.expert_mode != ExpertMode::OnDemand {
+            return;
+        }
+        let Some(p) = self.pending.as_mut() else {
+            return;
+        };
+        if p.asked || p.expert.resolved() {
+            return;
+        }
+        p.asked = true;
+        self.counters.expert_requests += 1;
+        self.asks.push(ExpertAsk {
+            episode: p.id.0,
+            step: p.id.1,
+            state: p.obs.data.clone(),
+            reason,
+        });
     }
 
     /// Builds the outcome of the open step and closes it.
@@ -718,11 +843,14 @@ impl Arbiter {
                     Slot::Rejected(prob) => format!("expert_{}", prob.as_str()),
                     _ => "expert_missing".to_owned(),
                 };
+                // An expert asked and still pending never gets a novice command held in its
+                // place (the gate has just overruled the novice, or wants the expert's label).
+                let no_novice_hold = p.asked && self.last_was_novice;
                 let data = match &self.cfg.fallback {
                     Fallback::Zero => self.cfg.bounds.zero(),
                     Fallback::Safe(c) => c.clone(),
                     Fallback::Hold => match &self.last_command {
-                        Some((e, c)) if *e == p.id.0 => c.clone(),
+                        Some((e, c)) if *e == p.id.0 && !no_novice_hold => c.clone(),
                         _ => self.cfg.bounds.zero(),
                     },
                 };
@@ -792,12 +920,14 @@ impl Arbiter {
         *c.reasons.entry(decision.reason.clone()).or_default() += 1;
         self.last_done = Some(p.id);
         self.last_command = Some((p.id.0, command.data.clone()));
+        self.last_was_novice = source == Source::Novice;
 
         Some(Outcome {
             command: Some(command),
             decision,
             query,
             latency: now.saturating_duration_since(p.opened),
+            expert_asked: p.asked,
         })
     }
 }

@@ -17,9 +17,11 @@ use super::args::{NodeIdentity, Remap, RosArgs};
 use super::params::ParamSet;
 use super::recorder::RecorderTopics;
 use super::{init_logging, open_node, publisher, qos, subscription, RosError, Spinner};
+use crate::arbiter::ExpertMode;
 use crate::core::model::Model;
 use crate::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, Observation, PolicyUpdate,
+    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, Handover,
+    Observation, PolicyUpdate,
 };
 use crate::record::{resume, QUERIES_TOPIC};
 
@@ -44,6 +46,7 @@ struct DdsOutputs {
     trained: mpsc::UnboundedSender<TrainResult>,
     last_status: Option<ArbiterStatus>,
     last_policy: Option<PolicyUpdate>,
+    last_handover: Option<Handover>,
 }
 
 struct Pubs {
@@ -52,6 +55,8 @@ struct Pubs {
     status: Publisher<ArbiterStatus>,
     policy: Publisher<PolicyUpdate>,
     diagnostics: Publisher<DiagnosticArray>,
+    expert_request: Publisher<ExpertRequest>,
+    handover: Publisher<Handover>,
 }
 
 impl DdsOutputs {
@@ -64,6 +69,9 @@ impl DdsOutputs {
         }
         if let Some(s) = self.last_status.clone() {
             self.status(s);
+        }
+        if let Some(h) = self.last_handover.clone() {
+            self.handover(h);
         }
         old
     }
@@ -96,6 +104,17 @@ impl Outputs for DdsOutputs {
     fn diagnostics(&mut self, d: DiagnosticArray) {
         if let Err(e) = self.pubs.diagnostics.publish(d) {
             log::warn!("publishing diagnostics: {e:?}");
+        }
+    }
+    fn expert_request(&mut self, r: ExpertRequest) {
+        if let Err(e) = self.pubs.expert_request.publish(r) {
+            log::error!("publishing an expert request: {e:?}");
+        }
+    }
+    fn handover(&mut self, h: Handover) {
+        self.last_handover = Some(h.clone());
+        if let Err(e) = self.pubs.handover.publish(h) {
+            log::error!("publishing the handover: {e:?}");
         }
     }
     fn train(&mut self, job: TrainJob) {
@@ -190,6 +209,15 @@ impl DdsSide {
             "/diagnostics",
             qos::reliable(qos::DIAGNOSTICS_DEPTH),
         )?;
+        let (_, expert_request) = publisher::<ExpertRequest>(
+            n,
+            id,
+            remaps,
+            "expert/request",
+            qos::reliable(qos::COMMAND_DEPTH),
+        )?;
+        let (_, handover) =
+            publisher::<Handover>(n, id, remaps, "arbiter/handover", qos::latched())?;
         let spinner = Spinner::start(&mut node)?;
         let side = DdsSide {
             ctx,
@@ -206,6 +234,8 @@ impl DdsSide {
             status,
             policy,
             diagnostics,
+            expert_request,
+            handover,
         };
         let names = TopicNames {
             obs: obs_topic,
@@ -298,6 +328,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         .or_else(|| opts.record_dir.clone())
         .or_else(|| settings.record_dir.clone());
     let startup_wait = settings.startup_wait;
+    let on_demand = settings.expert_mode == ExpertMode::OnDemand;
     let mode = settings.arbiter.mode;
     let mut arb = ArbiterNode::new(NodeInit {
         settings,
@@ -320,6 +351,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         trained: train_tx,
         last_status: None,
         last_policy: None,
+        last_handover: None,
     };
     arb.start(&mut out);
     let expert_topic = names.expert.clone();
@@ -334,11 +366,25 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     while !expert_matched {
         // Event-driven (the spinner feeds it); polling get_publisher_count logs an ERROR while
         // the node does not know its own reader yet.
-        let wait = dds.expert.wait_for_publisher(&dds.node);
+        // On demand, the expert's reader of the requests too: a request sent before that
+        // match is lost, and the arbiter would fall back on that step.
+        let wait_publisher = dds.expert.wait_for_publisher(&dds.node);
+        let wait_reader = out.pubs.expert_request.wait_for_subscription(&dds.node);
+        let wait = async move {
+            wait_publisher.await;
+            if on_demand {
+                wait_reader.await;
+            }
+        };
         if tokio::time::timeout(startup_wait, wait).await.is_ok() {
             expert_matched = true;
             log::info!(
-                "expert publisher on {expert_topic} matched after {:.2} s{}",
+                "expert publisher on {expert_topic} matched{} after {:.2} s{}",
+                if on_demand {
+                    " (and its expert/request reader)"
+                } else {
+                    ""
+                },
                 t0.elapsed().as_secs_f64(),
                 if rebuilds > 0 {
                     format!(" ({rebuilds} DDS rebuilds)")
@@ -380,14 +426,15 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     arb.announce(&mut out);
     let g = arb.gate_config();
     log::info!(
-        "{fqn} up: {} -> {} (+ {}); gate {} tau {} k {}; {} mode",
+        "{fqn} up: {} -> {} (+ {}); gate {} tau {} k {}; {} mode; expert {}",
         names.obs,
         names.command,
         names.decision,
         arb.arbiter().gate_name(),
         g.tau,
         g.k,
-        mode.as_str()
+        mode.as_str(),
+        if on_demand { "on demand" } else { "streamed" },
     );
 
     // The streams borrow this DDS side: they end before it closes.

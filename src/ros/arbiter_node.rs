@@ -45,8 +45,8 @@ use crate::core::kmode::{self, KChoice, KMode};
 use crate::core::learner::Learner;
 use crate::core::model::Model;
 use crate::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, Header, Observation,
-    PolicyUpdate, Source,
+    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, Handover,
+    Header, Observation, PolicyUpdate, Source,
 };
 use crate::record::Resume;
 
@@ -68,6 +68,10 @@ pub trait Outputs {
     fn diagnostics(&mut self, d: DiagnosticArray);
     /// Runs `job` off the event loop; its result goes to [`ArbiterNode::on_trained`].
     fn train(&mut self, job: TrainJob);
+    /// `expert/request` (expert_mode on_demand): the expert is asked for one step.
+    fn expert_request(&mut self, r: ExpertRequest);
+    /// The latched `arbiter/handover`: who is in control changed.
+    fn handover(&mut self, h: Handover);
 }
 
 /// One retrain, self-contained: [`TrainJob::run`] is a pure, blocking function of it.
@@ -167,6 +171,8 @@ pub struct ArbiterNode {
     max_latency: Duration,
     prev_counters: Counters,
     prev_unrecorded: u64,
+    /// Who was in control in the last Handover sent.
+    in_control: Option<u8>,
 }
 
 impl ArbiterNode {
@@ -215,6 +221,7 @@ impl ArbiterNode {
         }
         let gate = build_gate(&settings.gate).map_err(|e| RosError::Config(e.to_string()))?;
         let mut arb = Arbiter::new(settings.arbiter.clone(), gate);
+        arb.set_expert_mode(settings.expert_mode);
         if let Some(m) = model {
             if m.obs_dim() != obs_dim || m.act_dim() != act_dim {
                 return Err(RosError::Model(format!(
@@ -250,6 +257,7 @@ impl ArbiterNode {
             max_latency: Duration::ZERO,
             prev_counters: Counters::default(),
             prev_unrecorded: 0,
+            in_control: None,
             settings,
             fqn,
             arb,
@@ -579,6 +587,44 @@ impl ArbiterNode {
         for o in outs {
             self.emit(o, out);
         }
+        // Requests for the step now open (on demand), after the outcomes of the ones before.
+        for a in self.arb.take_asks() {
+            out.expert_request(ExpertRequest {
+                header: Header::now(&self.settings.frame_id),
+                episode: a.episode,
+                step: a.step,
+                data: a.state,
+                reason: a.reason.as_str().to_owned(),
+            });
+        }
+    }
+
+    /// Sends a Handover when the step's actor is not the one in control so far.
+    fn handover(&mut self, d: &Decision, expert_asked: bool, out: &mut dyn Outputs) {
+        let Some(in_control) = Source::from_code(d.source).and_then(Handover::in_control_of) else {
+            return;
+        };
+        if self.in_control == Some(in_control) {
+            return;
+        }
+        self.in_control = Some(in_control);
+        let reason = if in_control == Handover::IN_CONTROL_SAFE
+            && expert_asked
+            && d.reason == "expert_missing"
+        {
+            "expert_pending".to_owned()
+        } else {
+            d.reason.clone()
+        };
+        out.handover(Handover {
+            header: Header::now(&self.settings.frame_id),
+            episode: d.episode,
+            step: d.step,
+            in_control,
+            reason,
+            ucb: d.ucb,
+            tau: d.tau,
+        });
     }
 
     /// One observation's outcome: the command, then the query on disk, then the Decision that
@@ -594,6 +640,7 @@ impl ArbiterNode {
                 cmd.header.frame_id = frame.clone();
             }
             out.command(cmd);
+            self.handover(&decision, o.expert_asked, out);
             self.last_latency = Some(o.latency);
             self.max_latency = self.max_latency.max(o.latency);
             self.last_source = Source::from_code(decision.source);

@@ -16,7 +16,7 @@ use super::args::{NodeIdentity, ParamSource, RosArgs};
 use super::params::{type_name, value_text, Constraint, ParamError, ParamSet, ParamSpec, Range};
 use super::RosError;
 use crate::arbiter::validate::Bounds;
-use crate::arbiter::{ArbiterConfig, Fallback, Mode};
+use crate::arbiter::{ArbiterConfig, ExpertMode, Fallback, Mode};
 use crate::core::gate::{build_gate, GateConfig};
 use crate::core::kmode::KMode;
 use crate::core::learner::LearnerConfig;
@@ -135,6 +135,12 @@ pub fn param_specs() -> Vec<ParamSpec> {
             P::Double(500.0),
             ms(timeout),
             "wait for the expert after an observation",
+        ),
+        s(
+            "expert_mode",
+            P::String("stream".into()),
+            one_of(&["stream", "on_demand"]),
+            "stream: the expert answers every observation; on_demand: it is asked (expert/request) only where the gate needs it",
         ),
         s(
             "step_deadline_ms",
@@ -360,6 +366,8 @@ pub struct Settings {
     pub frame_id: String,
     /// How long to wait for the expert's publisher before announcing the status (zero: not).
     pub startup_wait: Duration,
+    /// Streamed expert, or asked on demand (`expert/request`).
+    pub expert_mode: ExpertMode,
 }
 
 /// A duration parameter in ms (already range-checked; checked again, never a panic).
@@ -471,6 +479,13 @@ impl Settings {
         let step_window = u32::try_from(p.usize("step_window")?)
             .map_err(|e| bad("step_window", e.to_string()))?;
         let step_deadline = millis(p, "step_deadline_ms")?;
+        let expert_mode_s = p.string("expert_mode")?;
+        let expert_mode = ExpertMode::parse(&expert_mode_s).ok_or_else(|| {
+            bad(
+                "expert_mode",
+                format!("{expert_mode_s:?}: stream|on_demand"),
+            )
+        })?;
         Ok(Settings {
             arbiter: ArbiterConfig {
                 obs_dim,
@@ -494,6 +509,7 @@ impl Settings {
             record_inputs: p.bool("record_inputs")?,
             frame_id: p.string("frame_id")?,
             startup_wait: millis(p, "startup_wait_ms")?,
+            expert_mode,
         })
     }
 }
@@ -767,6 +783,15 @@ mod tests {
             "safe_command, fallback",
         );
         refused(&[set("fallback", "brake")], "fallback");
+    }
+
+    #[test]
+    fn expert_mode_defaults_to_stream() {
+        let (_, s) = load(&[]).unwrap();
+        assert_eq!(s.expert_mode, ExpertMode::Stream);
+        let (_, s) = load(&[set("expert_mode", "on_demand")]).unwrap();
+        assert_eq!(s.expert_mode, ExpertMode::OnDemand);
+        refused(&[set("expert_mode", "sometimes")], "expert_mode");
     }
 
     #[test]
