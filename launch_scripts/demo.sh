@@ -20,6 +20,10 @@ Options:
   --task reacher|hopper|pusher   the task (default reacher)
   --episodes N            episodes to run (default 20)
   --realtime              real-time mode (fixed control rate) instead of lockstep
+  --expert stream|on-demand  stream: the expert answers every observation (default);
+                          on-demand: the arbiter asks it (expert/request) only where the gate
+                          needs it (expert_mode:=on_demand)
+  --expert-cost-ms MS     make each expert action cost MS of CPU time (a stand-in planner)
   --seed S                episode e is reset with seed S + e (default 0)
   --params FILE           arbiter params file (default config/<task>.yaml)
   --out DIR               run directory (default runs/<timestamp>)
@@ -35,6 +39,8 @@ EOF
 TASK=reacher
 EPISODES=20
 MODE=lockstep
+EXPERT=stream
+EXPERT_COST=0
 SEED=0
 PARAMS=""
 OUT=""
@@ -48,6 +54,8 @@ while [[ $# -gt 0 ]]; do
         --task) TASK="${2:?--task needs a value}"; shift ;;
         --episodes) EPISODES="${2:?--episodes needs a value}"; shift ;;
         --realtime) MODE=realtime ;;
+        --expert) EXPERT="${2:?--expert needs stream or on-demand}"; shift ;;
+        --expert-cost-ms) EXPERT_COST="${2:?--expert-cost-ms needs a value}"; shift ;;
         --seed) SEED="${2:?--seed needs a value}"; shift ;;
         --params) PARAMS="${2:?--params needs a file}"; shift ;;
         --out) OUT="${2:?--out needs a directory}"; shift ;;
@@ -62,6 +70,7 @@ while [[ $# -gt 0 ]]; do
     shift
 done
 case "$TASK" in reacher|hopper|pusher) ;; *) echo "demo.sh: --task must be reacher, hopper or pusher" >&2; exit 2 ;; esac
+case "$EXPERT" in stream|on-demand) ;; *) echo "demo.sh: --expert must be stream or on-demand" >&2; exit 2 ;; esac
 [[ "$EPISODES" =~ ^[0-9]+$ && "$EPISODES" -gt 0 ]] || { echo "demo.sh: --episodes must be a positive integer" >&2; exit 2; }
 
 # Set-up needs the package registries, so it runs before entering the namespace.
@@ -122,13 +131,13 @@ spawn() { # NAME CMD... : start CMD in the background, its output in $OUT/NAME.l
 }
 
 ROS=(--ros-args --params-file "$PARAMS" -p "mode:=$MODE" -p "seed:=$SEED"
-     -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM")
-echo "[demo] $TASK, $EPISODES episodes, $MODE; run directory $OUT"
+     -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM" -p "expert_mode:=${EXPERT//-/_}")
+echo "[demo] $TASK, $EPISODES episodes, $MODE, expert $EXPERT; run directory $OUT"
 
 start_nodes() {
     spawn arbiter "$BAGGER" arbiter --record-dir "$OUT/record" "${ROS[@]}" "${EXTRA[@]}"
     spawn novice "$BAGGER" novice --ros-args --params-file "$PARAMS"
-    spawn expert "$PY" -m sim_bridge expert --task "$TASK"
+    spawn expert "$PY" -m sim_bridge expert --task "$TASK" --mode "$EXPERT" --cost-ms "$EXPERT_COST"
 }
 
 # Waits until the arbiter is up (or has died: reported at the end); prints how its start went.
@@ -159,6 +168,10 @@ export STARTUP_NOTE
 
 SIM=("$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode "$MODE" --seed "$SEED"
      --csv "$OUT/metrics.csv")
+# On demand the expert does not subscribe to observations (arbiter and novice do), and the
+# arbiter -> expert request link must be up.
+[[ "$EXPERT" == on-demand ]] && SIM+=(--subscribers 2
+    --wait-topics expert/command,novice/command,expert/request)
 [[ -n "$VIDEO" ]] && SIM+=(--video-dir "$OUT/video" --video-episodes "$VIDEO")
 # The sim runs in the background so that a Ctrl-C / TERM reaches this script at once: the trap
 # stops the sim (which writes its last CSV row and summary), then the summary below still runs.
@@ -197,6 +210,7 @@ steps = sum(int(r["length"]) for r in rows)
 queries = sum(int(r["queries"]) for r in rows)
 expert = sum(int(r["expert_steps"]) for r in rows)
 fallbacks = sum(int(r["fallbacks"]) for r in rows)
+expert_calls = sum(int(r.get("expert_calls") or 0) for r in rows)
 late = sum(int(r["late_commands"]) for r in rows)
 rets = [float(r["episode_return"]) for r in rows]
 mean = sum(rets) / len(rets)
@@ -204,6 +218,7 @@ half = rets[len(rets) // 2:]
 bags = sorted(out.joinpath("record").rglob("*.mcap"))
 print(f"[demo] summary: {len(rows)} episodes, {steps} steps")
 print(f"[demo]   queries {queries}, expert share {expert / steps:.1%}, fallbacks {fallbacks}, late commands {late}")
+print(f"[demo]   expert calls {expert_calls} ({expert_calls / steps:.1%} of the steps)")
 print(f"[demo]   mean return {mean:.3f} (last half {sum(half) / len(half):.3f}), cumulative {sum(rets):.2f}")
 print(f"[demo]   model version {rows[-1]['model_version_after']} after the last episode")
 if os.environ.get("STARTUP_NOTE"):

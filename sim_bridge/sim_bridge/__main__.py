@@ -80,6 +80,12 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("expert", help="run the task's expert as a ROS 2 node (expert/command)")
     e.add_argument("--task", choices=sorted(TASKS), default="reacher")
     e.add_argument("--node-name", default="expert")
+    e.add_argument("--mode", choices=["stream", "on-demand"], default="stream",
+                   help="stream: answer every observation; on-demand: answer each request on "
+                   "expert/request once (the arbiter's expert_mode:=on_demand)")
+    e.add_argument("--cost-ms", type=float, default=0.0,
+                   help="make each action cost this much CPU time (a stand-in for a planner: "
+                   "the expert probes its own sensitivity; the action is unchanged)")
 
     v = sub.add_parser("eval-expert", help="score the expert offline (no ROS) over seeds")
     v.add_argument("--task", choices=sorted(TASKS), default="reacher")
@@ -153,14 +159,14 @@ def _expert(args: argparse.Namespace, ros_args: list[str]) -> int:
     expert = make_expert(args.task)
     try:
         with ros_node(args.node_name, ros_args) as (node, _):
-            en = ExpertNode(node, expert, task.obs_dim)
-            logging.getLogger("sim_bridge.expert").info("expert %s up", expert.name)
+            en = ExpertNode(node, expert, task.obs_dim, mode=args.mode, cost_ms=args.cost_ms)
+            logging.getLogger("sim_bridge.expert").info(
+                "expert %s up (%s, cost %.1f ms)", expert.name, args.mode, args.cost_ms
+            )
             while True:
                 time.sleep(0.5)
     except Stop:
-        logging.getLogger("sim_bridge.expert").info(
-            "expert answered %d observations, rejected %d", en.answered, en.rejected
-        )
+        print(f"[expert] {en.summary()}", flush=True)
         return 0
 
 

@@ -66,6 +66,7 @@ class _EpisodeCounts:
     max_version: int = 0
     commands_per_step: Counter = field(default_factory=Counter)
     invalid: int = 0
+    expert_calls: int = 0
 
 
 class SimBridge:
@@ -90,6 +91,10 @@ class SimBridge:
         self.sub_decision = node.create_subscription(
             Decision, "decision", self._on_decision, QOS_DECISION
         )
+        # The expert's own commands: what it computed (metrics' expert_calls).
+        self.sub_expert = node.create_subscription(
+            Command, "expert/command", self._on_expert_command, QOS_COMMAND
+        )
         self.results: list[EpisodeMetrics] = []
 
     # ------------------------------------------------------------------ callbacks (executor thread)
@@ -103,6 +108,10 @@ class SimBridge:
                 return
             self._commands.setdefault((msg.episode, msg.step), data)
             self._cv.notify_all()
+
+    def _on_expert_command(self, msg: Command) -> None:
+        with self._cv:
+            self._counts[msg.episode].expert_calls += 1
 
     def _on_status(self, msg: ArbiterStatus) -> None:
         with self._cv:
@@ -154,14 +163,17 @@ class SimBridge:
             if left() == 0:
                 raise BridgeError(f"no publisher on '{self.sub_cmd.topic_name}' (the arbiter)")
             time.sleep(0.02)
+        own_expert_sub = self.node.resolve_topic_name("expert/command")
         for rel in self.cfg.wait_topics:
             name = self.node.resolve_topic_name(rel)
-            while self.node.count_publishers(name) < 1 or self.node.count_subscribers(name) < 1:
+            # This node's own expert/command subscription (expert_calls) is not the arbiter's.
+            subs = 1 + int(name == own_expert_sub)
+            while self.node.count_publishers(name) < 1 or self.node.count_subscribers(name) < subs:
                 if left() == 0:
                     raise BridgeError(
                         f"'{name}' has {self.node.count_publishers(name)} publishers and "
                         f"{self.node.count_subscribers(name)} subscribers after "
-                        f"{self.cfg.startup_timeout_s:.0f} s (need one each)"
+                        f"{self.cfg.startup_timeout_s:.0f} s (need one each besides this node)"
                     )
                 time.sleep(0.02)
         if self.cfg.mode == "lockstep" or self.cfg.first_episode is None:
@@ -305,6 +317,7 @@ class SimBridge:
             expert_steps=counts.decisions[Decision.SOURCE_EXPERT],
             fallbacks=counts.decisions[Decision.SOURCE_FALLBACK],
             queries=counts.decisions["query"],
+            expert_calls=counts.expert_calls,
             labels_unrecorded=unrecorded,
             refused_observations=counts.decisions["refused"],
             model_version=counts.max_version,

@@ -24,6 +24,9 @@ class EpisodeMetrics:
     fallbacks: int = 0
     # Acknowledged queries: labels on disk (fsynced) before their Decision.
     queries: int = 0
+    # Actions the expert computed in the episode: its commands seen on `expert/command` (one
+    # per observation when it streams, one per request when the arbiter asks on demand).
+    expert_calls: int = 0
     # Labels the gate wanted that could not be recorded (full or read-only disk): not queries,
     # not in D. From the arbiter's status (its count after this episode less the one before).
     labels_unrecorded: int = 0
