@@ -32,6 +32,9 @@ ON_DEMAND_SIM = ("--subscribers", "2", "--wait-topics", "expert/command,novice/c
 # Lockstep waits long enough that load on the machine cannot turn a slow novice or expert into
 # a different decision (the comparison is of the gate, not of the scheduler).
 WAITS = ("novice_timeout_ms:=5000.0", "expert_timeout_ms:=5000.0")
+# A loose tau: the novice acts in part of the steps from the second episode (else the two modes
+# would only be compared on expert steps).
+LOOSE = ("tau:=1.0",)
 
 
 def deep() -> QoSProfile:
@@ -106,7 +109,7 @@ def test_on_demand_decides_as_stream_and_the_expert_computes_only_what_is_used(t
         pytest.skip(why)
     results = {}
     for mode in ("stream", "on_demand"):
-        decisions, tap, listener, rows, procs = run_loop(tmp_path / mode, f"/od_{mode}", mode, params=WAITS,
+        decisions, tap, listener, rows, procs = run_loop(tmp_path / mode, f"/od_{mode}", mode, params=(*WAITS, *LOOSE),
                                                           arbiter_args=("--record-dir", tmp_path / mode / "record"))
         close(listener, procs)
         results[mode] = (decisions, tap, rows)
@@ -128,6 +131,7 @@ def test_on_demand_decides_as_stream_and_the_expert_computes_only_what_is_used(t
         sum(1 for e, _ in needed if e == int(r["episode"])) for r in rows_d]
     assert [int(r["expert_calls"]) for r in rows_s] == [int(r["length"]) for r in rows_s]
     novice_steps = sum(1 for d in dd if d.source == Decision.SOURCE_NOVICE)
+    assert novice_steps > 0, "the novice acted: the expert was not asked there"
     print(f"[on-demand] {steps} steps: stream expert calls {len(tap_s.commands)}, on demand "
           f"{len(tap_d.commands)} (queries {sum(d.query for d in dd)}, novice acted {novice_steps})")
 
