@@ -18,6 +18,7 @@ import math
 import subprocess
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -149,11 +150,12 @@ def test_a_pending_expert_gets_the_safe_command_never_a_novice_command(tmp_path:
                           "--seed", "0"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     # Real time; the expert takes 200 ms per action, the step deadline is 15 ms: it is always
-    # pending. Hold fallback: the one that could re-send a novice command.
+    # pending. Hold fallback: the one that could re-send a novice command. A tight tau: the
+    # gate gives the expert the steps (this model's psi is under 0.03 on the whole episode).
     rt = tmp_path / "rt"
     decisions, tap, listener, rows, procs = run_loop(
         rt, "/od_rt", "on_demand", arbiter_args=("--model", model),
-        params=("mode:=realtime", "fallback:=hold", "min_samples:=100000"),
+        params=("mode:=realtime", "fallback:=hold", "min_samples:=100000", "tau:=0.0005"),
         expert_args=("--cost-ms", "200"), sim_args=("--mode", "realtime"))
     try:
         with listener._lock:
@@ -162,7 +164,7 @@ def test_a_pending_expert_gets_the_safe_command_never_a_novice_command(tmp_path:
             novice = list(tap.novice)
         fallbacks = [d for d in decisions if d.source == Decision.SOURCE_FALLBACK]
         by_novice = [d for d in decisions if d.source == Decision.SOURCE_NOVICE]
-        assert fallbacks, "the gate gave the expert some steps"
+        assert fallbacks, Counter((d.source, d.reason) for d in decisions)
         assert novice, "the novice sent commands"
         for d in fallbacks:
             sent = commands[(d.episode, d.step)]
