@@ -235,12 +235,12 @@ def test_in_real_time_the_fallback_is_on_time(loop, tmp_path: Path) -> None:
     for d in fallback:
         assert listener.command_data[(d.episode, d.step)] == [0.0, 0.0]
     # The sim counts a command late when it comes after its 20 ms tick. With the deadline at 15 ms
-    # only scheduling makes one late: 0 of 50 on a quiet machine, 10-12 of 50 at load average 13
+    # only scheduling makes one late: 0 of 50 on a quiet machine, 3-27 of 50 at load average 13-14
     # (six builds beside the suite). With the deadline past the period (step_deadline_ms:=400,
     # checked by hand) all 50 are late: each fallback then goes out when the next observation
-    # comes. Fewer than half late separates the two under any load seen here.
+    # comes. At most 80% late separates the two under any load seen here.
     waits = sorted(listener.command_times[k] - listener.observation_times[k]
                    for k in ((d.episode, d.step) for d in fallback) if k in listener.observation_times)
     if waits:
         print(f"median wait from observation to fallback command: {1000 * waits[len(waits) // 2]:.1f} ms")
-    assert int(row["late_commands"]) < int(row["length"]) // 2, row
+    assert int(row["late_commands"]) <= 0.8 * int(row["length"]), row

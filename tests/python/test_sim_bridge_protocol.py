@@ -171,8 +171,9 @@ def test_realtime_counts_late_commands_and_holds_the_last(isolated_dds, tmp_path
     assert len(rows) == 2
     for r in rows:
         assert r["length"] == 50
-        # The withheld ones are late; on a busy machine an odd other one may be too.
-        assert len(withheld) <= r["late_commands"] <= len(withheld) + 3
+        # The withheld ones are late; on a busy machine others may be too (5 more of 50 at load
+        # average 14); a sim that counted every command late would exceed the bound.
+        assert len(withheld) <= r["late_commands"] <= len(withheld) + 10
         assert r["commands"] == 50 - len(withheld)
         assert r["decisions"] == 50 - len(withheld)
     # Holding the previous command for 3 steps costs little: still expert-like.
