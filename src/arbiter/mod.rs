@@ -116,6 +116,8 @@ pub struct Outcome {
     pub query: Option<QueriedSample>,
     /// Time from the observation's arrival to this outcome.
     pub latency: Duration,
+    /// When the observation arrived (the `now` of its [`Arbiter::on_observation`]).
+    pub opened: Instant,
 }
 
 impl Outcome {
@@ -371,7 +373,7 @@ impl Arbiter {
         // The step being decided, else the last one decided.
         let last_seen = self.pending.as_ref().map(|p| p.id).or(self.last_done);
         if let Some(why) = self.refusal(id, last_seen) {
-            out.push(self.refuse(&obs, why));
+            out.push(self.refuse(&obs, why, now));
             return out;
         }
         // The last step seen of this episode: a gap after it is steps never observed.
@@ -463,7 +465,7 @@ impl Arbiter {
     }
 
     /// The Decision for a refused observation: no command, nothing else changes.
-    fn refuse(&mut self, obs: &Observation, why: Refusal) -> Outcome {
+    fn refuse(&mut self, obs: &Observation, why: Refusal, now: Instant) -> Outcome {
         let c = &mut self.counters;
         c.refused_observations += 1;
         match why {
@@ -493,6 +495,7 @@ impl Arbiter {
             },
             query: None,
             latency: Duration::ZERO,
+            opened: now,
         }
     }
 
@@ -798,6 +801,7 @@ impl Arbiter {
             decision,
             query,
             latency: now.saturating_duration_since(p.opened),
+            opened: p.opened,
         })
     }
 }

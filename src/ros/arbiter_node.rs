@@ -37,6 +37,7 @@ use ros2_client::ParameterValue;
 use super::arbiter_params::Settings;
 use super::diagnostics::{self, RecordingState, Snapshot};
 use super::recorder::{Recorder, RecorderTopics};
+use super::step_timing::StepTiming;
 use super::RosError;
 use crate::arbiter::{Arbiter, Counters, EpisodeStats, Mode, Outcome};
 use crate::core::dataset::Dataset;
@@ -167,6 +168,10 @@ pub struct ArbiterNode {
     max_latency: Duration,
     prev_counters: Counters,
     prev_unrecorded: u64,
+    /// Observation received -> command handed to [`Outputs::command`], per step.
+    step_timing: StepTiming,
+    /// The in-process novice's buffer (`novice: in_process`).
+    novice_scratch: Vec<f64>,
 }
 
 impl ArbiterNode {
@@ -250,6 +255,8 @@ impl ArbiterNode {
             max_latency: Duration::ZERO,
             prev_counters: Counters::default(),
             prev_unrecorded: 0,
+            step_timing: StepTiming::new(),
+            novice_scratch: Vec::new(),
             settings,
             fqn,
             arb,
@@ -278,8 +285,20 @@ impl ArbiterNode {
     pub fn on_observation(&mut self, o: Observation, now: Instant, out: &mut dyn Outputs) {
         self.last_obs = Some(now);
         self.rec.observation(&o);
+        let novice = match (self.settings.novice_in_process, self.arb.model()) {
+            (true, Some(m)) => {
+                super::in_process_novice::novice_command(m, &o, &mut self.novice_scratch)
+            }
+            _ => None,
+        };
         let outs = self.arb.on_observation(o, now);
         self.emit_all(outs, out);
+        // The in-process novice answers at once, if its step still waits for it.
+        if let Some(c) = novice {
+            if self.arb.pending_step() == Some((c.episode, c.step)) {
+                self.on_novice(c, now, out);
+            }
+        }
     }
 
     pub fn on_novice(&mut self, c: Command, now: Instant, out: &mut dyn Outputs) {
@@ -496,6 +515,7 @@ impl ArbiterNode {
             previous_labels_unrecorded: self.prev_unrecorded,
             last_latency: self.last_latency,
             max_latency: (self.max_latency > Duration::ZERO).then_some(self.max_latency),
+            step_times: self.step_timing.summary(),
         };
         out.diagnostics(diagnostics::build(&snap));
         self.prev_counters = self.arb.counters().clone();
@@ -542,6 +562,10 @@ impl ArbiterNode {
     }
     pub fn training(&self) -> bool {
         self.training
+    }
+    /// Observation received -> command handed out, per step since the start.
+    pub fn step_timing(&self) -> &StepTiming {
+        &self.step_timing
     }
 
     fn min_samples(&self) -> usize {
@@ -594,6 +618,7 @@ impl ArbiterNode {
                 cmd.header.frame_id = frame.clone();
             }
             out.command(cmd);
+            self.step_timing.record(o.opened.elapsed());
             self.last_latency = Some(o.latency);
             self.max_latency = self.max_latency.max(o.latency);
             self.last_source = Source::from_code(decision.source);

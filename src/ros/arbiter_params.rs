@@ -125,6 +125,12 @@ pub fn param_specs() -> Vec<ParamSpec> {
             "lockstep: the sim waits for the arbiter after each episode; realtime: nothing waits",
         ),
         s(
+            "novice",
+            P::String("topic".into()),
+            one_of(&["topic", "in_process"]),
+            "topic: the novice's commands come on novice/command; in_process: the arbiter runs its own novice policy on each observation (no DDS hop; no bagger novice needed)",
+        ),
+        s(
             "novice_timeout_ms",
             P::Double(20.0),
             ms(timeout),
@@ -360,6 +366,8 @@ pub struct Settings {
     pub frame_id: String,
     /// How long to wait for the expert's publisher before announcing the status (zero: not).
     pub startup_wait: Duration,
+    /// `novice: in_process`: the arbiter computes the novice's command itself.
+    pub novice_in_process: bool,
 }
 
 /// A duration parameter in ms (already range-checked; checked again, never a panic).
@@ -494,6 +502,7 @@ impl Settings {
             record_inputs: p.bool("record_inputs")?,
             frame_id: p.string("frame_id")?,
             startup_wait: millis(p, "startup_wait_ms")?,
+            novice_in_process: p.string("novice")? == "in_process",
         })
     }
 }

@@ -7,6 +7,7 @@
 
 use std::time::Duration;
 
+use super::step_timing::StepTimes;
 use crate::arbiter::Counters;
 use crate::msgs::{DiagnosticArray, DiagnosticStatus, Header, KeyValue, Source};
 
@@ -59,6 +60,9 @@ pub struct Snapshot<'a> {
     pub previous_labels_unrecorded: u64,
     pub last_latency: Option<Duration>,
     pub max_latency: Option<Duration>,
+    /// The arbiter's own time per step since the start (observation received -> command
+    /// handed to DDS): `step_time_{p50,p99,p999,max}_us` and `step_time_count`.
+    pub step_times: Option<StepTimes>,
 }
 
 fn kv(key: &str, value: impl ToString) -> KeyValue {
@@ -66,6 +70,13 @@ fn kv(key: &str, value: impl ToString) -> KeyValue {
         key: key.to_owned(),
         value: value.to_string(),
     }
+}
+
+fn micros(d: Option<Duration>) -> String {
+    d.map_or_else(
+        || "never".to_owned(),
+        |d| format!("{:.1}", d.as_secs_f64() * 1e6),
+    )
 }
 
 fn age(d: Option<Duration>) -> String {
@@ -165,6 +176,11 @@ pub fn build(s: &Snapshot<'_>) -> DiagnosticArray {
         kv("malformed_messages", s.malformed_messages),
         kv("last_latency_ms", age(s.last_latency)),
         kv("max_latency_ms", age(s.max_latency)),
+        kv("step_time_count", s.step_times.map_or(0, |t| t.count)),
+        kv("step_time_p50_us", micros(s.step_times.map(|t| t.p50))),
+        kv("step_time_p99_us", micros(s.step_times.map(|t| t.p99))),
+        kv("step_time_p999_us", micros(s.step_times.map(|t| t.p999))),
+        kv("step_time_max_us", micros(s.step_times.map(|t| t.max))),
     ];
     for (k, v) in &c.rejected {
         values.push(kv(&format!("rejected.{k}"), v));
@@ -258,6 +274,7 @@ mod tests {
             previous_labels_unrecorded: 0,
             last_latency: None,
             max_latency: None,
+            step_times: None,
         }
     }
 
@@ -350,5 +367,33 @@ mod tests {
         assert_eq!(build(&s).status[0].level, DiagnosticStatus::ERROR);
         s.previous_labels_unrecorded = 2;
         assert_eq!(build(&s).status[0].level, DiagnosticStatus::OK);
+    }
+
+    #[test]
+    fn step_times_are_reported_in_microseconds() {
+        let c = Counters::default();
+        let value = |a: &DiagnosticArray, key: &str| {
+            a.status[0]
+                .values
+                .iter()
+                .find(|kv| kv.key == key)
+                .map(|kv| kv.value.clone())
+                .unwrap()
+        };
+        let a = build(&snap(&c, &c, &RecordingState::Off));
+        assert_eq!(value(&a, "step_time_p99_us"), "never");
+        assert_eq!(value(&a, "step_time_count"), "0");
+        let mut h = crate::ros::step_timing::StepTiming::new();
+        for us in [10, 12, 11, 500] {
+            h.record(Duration::from_micros(us));
+        }
+        let mut s = snap(&c, &c, &RecordingState::Off);
+        s.step_times = h.summary();
+        let a = build(&s);
+        assert_eq!(value(&a, "step_time_count"), "4");
+        assert_eq!(value(&a, "step_time_max_us"), "500.0");
+        assert_eq!(value(&a, "step_time_p999_us"), "500.0");
+        let p50: f64 = value(&a, "step_time_p50_us").parse().unwrap();
+        assert!((11.0..=11.7).contains(&p50), "{p50}");
     }
 }

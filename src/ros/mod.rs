@@ -12,9 +12,11 @@ pub mod arbiter_node;
 pub mod arbiter_params;
 pub mod args;
 pub mod diagnostics;
+pub mod in_process_novice;
 pub mod novice_node;
 pub mod params;
 pub mod recorder;
+pub mod step_timing;
 
 use ros2_client::{
     Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
