@@ -1,5 +1,7 @@
-"""A plain rclpy relay doing no work: observation -> Command on relay/command (the peer the
-arbiter is compared with)."""
+"""A plain rclpy relay doing no work: observation -> Command on TOPIC (argv[1], default
+relay/command); benches/latency/run.sh runs it with PY_RELAY=1 on relay_py/command."""
+
+import sys
 
 import rclpy
 from rclpy.node import Node
@@ -14,7 +16,8 @@ QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPo
 def main() -> None:
     rclpy.init()
     node = Node("plain_relay")
-    pub = node.create_publisher(Command, "relay/command", QOS)
+    topic = sys.argv[1] if len(sys.argv) > 1 else "relay/command"
+    pub = node.create_publisher(Command, topic, QOS)
 
     def on_obs(o: Observation) -> None:
         c = Command()

@@ -423,10 +423,10 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                     Ok((ev, _)) => arb.on_episode(ev, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("episode event", &e),
                 },
-                Some(r) = obs_stream.next() => match r {
-                    Ok((o, _)) => arb.on_observation(o, Instant::now(), &mut out),
-                    Err(e) => arb.on_malformed("observation", &e),
-                },
+                // Commands before observations: after a stall (a descheduled process), a
+                // backlog of observations read first closed each open step before its
+                // commands, already received, were read (measured: 12 % fallbacks at 500 Hz,
+                // benches/latency). Commands for steps not observed yet wait in the early buffer.
                 Some(r) = expert_stream.next() => match r {
                     Ok((c, _)) => arb.on_expert(c, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("expert command", &e),
@@ -434,6 +434,10 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 Some(r) = novice_stream.next() => match r {
                     Ok((c, _)) => arb.on_novice(c, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("novice command", &e),
+                },
+                Some(r) = obs_stream.next() => match r {
+                    Ok((o, _)) => arb.on_observation(o, Instant::now(), &mut out),
+                    Err(e) => arb.on_malformed("observation", &e),
                 },
                 _ = sleep => arb.on_deadline(Instant::now(), &mut out),
                 Some(t) = train_rx.recv() => arb.on_trained(t, &mut out),

@@ -170,6 +170,9 @@ pub struct ArbiterNode {
     prev_unrecorded: u64,
     /// Observation received -> command handed to [`Outputs::command`], per step.
     step_timing: StepTiming,
+    /// The event that completed the step (its last input, or its deadline) -> command handed
+    /// out: the arbiter's own work, without the wait for its inputs.
+    step_work: StepTiming,
     /// The in-process novice's buffer (`novice: in_process`).
     novice_scratch: Vec<f64>,
 }
@@ -256,6 +259,7 @@ impl ArbiterNode {
             prev_counters: Counters::default(),
             prev_unrecorded: 0,
             step_timing: StepTiming::new(),
+            step_work: StepTiming::new(),
             novice_scratch: Vec::new(),
             settings,
             fqn,
@@ -516,6 +520,7 @@ impl ArbiterNode {
             last_latency: self.last_latency,
             max_latency: (self.max_latency > Duration::ZERO).then_some(self.max_latency),
             step_times: self.step_timing.summary(),
+            step_work: self.step_work.summary(),
         };
         out.diagnostics(diagnostics::build(&snap));
         self.prev_counters = self.arb.counters().clone();
@@ -566,6 +571,10 @@ impl ArbiterNode {
     /// Observation received -> command handed out, per step since the start.
     pub fn step_timing(&self) -> &StepTiming {
         &self.step_timing
+    }
+    /// The step's last input (or deadline) -> command handed out, per step since the start.
+    pub fn step_work(&self) -> &StepTiming {
+        &self.step_work
     }
 
     fn min_samples(&self) -> usize {
@@ -618,7 +627,11 @@ impl ArbiterNode {
                 cmd.header.frame_id = frame.clone();
             }
             out.command(cmd);
-            self.step_timing.record(o.opened.elapsed());
+            let handed = Instant::now();
+            self.step_timing
+                .record(handed.saturating_duration_since(o.opened));
+            self.step_work
+                .record(handed.saturating_duration_since(o.opened + o.latency));
             self.last_latency = Some(o.latency);
             self.max_latency = self.max_latency.max(o.latency);
             self.last_source = Source::from_code(decision.source);

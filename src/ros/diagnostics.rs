@@ -63,6 +63,9 @@ pub struct Snapshot<'a> {
     /// The arbiter's own time per step since the start (observation received -> command
     /// handed to DDS): `step_time_{p50,p99,p999,max}_us` and `step_time_count`.
     pub step_times: Option<StepTimes>,
+    /// The arbiter's work per step: from the event that completed it (its last input, or its
+    /// deadline) to the command handed to DDS: `step_work_{p50,p99,p999,max}_us`.
+    pub step_work: Option<StepTimes>,
 }
 
 fn kv(key: &str, value: impl ToString) -> KeyValue {
@@ -181,6 +184,10 @@ pub fn build(s: &Snapshot<'_>) -> DiagnosticArray {
         kv("step_time_p99_us", micros(s.step_times.map(|t| t.p99))),
         kv("step_time_p999_us", micros(s.step_times.map(|t| t.p999))),
         kv("step_time_max_us", micros(s.step_times.map(|t| t.max))),
+        kv("step_work_p50_us", micros(s.step_work.map(|t| t.p50))),
+        kv("step_work_p99_us", micros(s.step_work.map(|t| t.p99))),
+        kv("step_work_p999_us", micros(s.step_work.map(|t| t.p999))),
+        kv("step_work_max_us", micros(s.step_work.map(|t| t.max))),
     ];
     for (k, v) in &c.rejected {
         values.push(kv(&format!("rejected.{k}"), v));
@@ -275,6 +282,7 @@ mod tests {
             last_latency: None,
             max_latency: None,
             step_times: None,
+            step_work: None,
         }
     }
 
@@ -393,6 +401,7 @@ mod tests {
         assert_eq!(value(&a, "step_time_count"), "4");
         assert_eq!(value(&a, "step_time_max_us"), "500.0");
         assert_eq!(value(&a, "step_time_p999_us"), "500.0");
+        assert_eq!(value(&a, "step_work_p50_us"), "never");
         let p50: f64 = value(&a, "step_time_p50_us").parse().unwrap();
         assert!((11.0..=11.7).contains(&p50), "{p50}");
     }
