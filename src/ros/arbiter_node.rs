@@ -295,14 +295,17 @@ impl ArbiterNode {
             }
             _ => None,
         };
+        // The in-process novice's command goes in first, as one that came before its
+        // observation: the observation finds it, and the gate decides once (after it, a probe
+        // without the novice and then the decision with it were two M-pass predictions).
+        if let Some(c) = novice {
+            self.last_novice = Some(now);
+            self.rec.novice(&c);
+            let outs = self.arb.on_novice(c, now);
+            self.emit_all(outs, out);
+        }
         let outs = self.arb.on_observation(o, now);
         self.emit_all(outs, out);
-        // The in-process novice answers at once, if its step still waits for it.
-        if let Some(c) = novice {
-            if self.arb.pending_step() == Some((c.episode, c.step)) {
-                self.on_novice(c, now, out);
-            }
-        }
     }
 
     pub fn on_novice(&mut self, c: Command, now: Instant, out: &mut dyn Outputs) {
