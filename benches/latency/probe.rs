@@ -20,9 +20,7 @@ use anyhow::{bail, Context as _};
 use futures::StreamExt;
 use ros2_client::{NodeOptions, Publisher};
 
-use bagger::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, Header, Observation, Source,
-};
+use bagger::msgs::{ArbiterStatus, Command, DiagnosticArray, EpisodeEvent, Header, Observation};
 use bagger::ros::args::{NodeIdentity, RosArgs};
 use bagger::ros::{init_logging, open_node, publisher, qos, subscription, Spinner};
 
@@ -267,7 +265,6 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
         subscription::<Command>(n, &id, &[], "relay/command", qos::reliable(depth))?;
     let (_, py_sub) =
         subscription::<Command>(n, &id, &[], "relay_py/command", qos::reliable(depth))?;
-    let (_, dec_sub) = subscription::<Decision>(n, &id, &[], "decision", qos::reliable(depth))?;
     let (_, status_sub) =
         subscription::<ArbiterStatus>(n, &id, &[], "arbiter/status", qos::latched())?;
     let (_, diag_sub) =
@@ -370,7 +367,6 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
     let mut arb_rx = vec![0u64; steps];
     let mut relay_rx = vec![0u64; steps];
     let mut py_rx = vec![0u64; steps];
-    let mut sources = [0u64; 4];
     let mut last_diag: Option<DiagnosticArray> = None;
     {
         let arb = arb_sub.async_stream();
@@ -379,8 +375,6 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
         tokio::pin!(rel);
         let py = py_sub.async_stream();
         tokio::pin!(py);
-        let dec = dec_sub.async_stream();
-        tokio::pin!(dec);
         let diag = diag_sub.async_stream();
         tokio::pin!(diag);
         let run_end = base + period.mul_f64(steps as f64) + Duration::from_millis(10);
@@ -405,17 +399,6 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
                 Some(Ok((c, _))) = arb.next() => mark(&mut arb_rx, &c),
                 Some(Ok((c, _))) = rel.next() => mark(&mut relay_rx, &c),
                 Some(Ok((c, _))) = py.next() => mark(&mut py_rx, &c),
-                Some(Ok((d, _))) = dec.next() => {
-                    if d.episode == e {
-                        let i = match Source::from_code(d.source) {
-                            Some(Source::Novice) => 0,
-                            Some(Source::Expert) => 1,
-                            Some(Source::Fallback) => 2,
-                            _ => 3,
-                        };
-                        sources[i] += 1;
-                    }
-                }
                 Some(Ok((d, _))) = diag.next() => {
                     if Instant::now() >= diag_after {
                         fresh_diag = true;
@@ -486,10 +469,6 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
     println!(
         "deadlines (one period) missed by the arbiter and not by the relay: {only_arb}; by the relay and not by the arbiter: {only_relay}"
     );
-    println!(
-        "arbiter decisions: novice {} expert {} fallback {} other {}",
-        sources[0], sources[1], sources[2], sources[3]
-    );
     match last_diag
         .as_ref()
         .and_then(|d| d.status.iter().find(|s| s.name.ends_with(": arbitration")))
@@ -501,6 +480,13 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
                     .find(|kv| kv.key == k)
                     .map_or("?".to_owned(), |kv| kv.value.clone())
             };
+            // Counted over the node's life: the training episode's 60 expert steps included.
+            println!(
+                "arbiter steps (/diagnostics, all episodes): novice {} expert {} fallback {}",
+                v("novice_steps"),
+                v("expert_steps"),
+                v("fallback_steps")
+            );
             println!(
                 "arbiter step time (its own, /diagnostics, observation received -> command handed to DDS, all {} steps): p50 {} us p99 {} us p99.9 {} us max {} us",
                 v("step_time_count"),
@@ -530,7 +516,7 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
         r.late + r.too_late + r.lost,
         a.late + a.too_late + a.lost
     );
-    drop((arb_sub, relay_sub, py_sub, dec_sub, diag_sub, ep_pub));
+    drop((arb_sub, relay_sub, py_sub, diag_sub, ep_pub));
     spinner.stop(node).await;
     Ok(())
 }
