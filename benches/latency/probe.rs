@@ -469,6 +469,21 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
     println!(
         "deadlines (one period) missed by the arbiter and not by the relay: {only_arb}; by the relay and not by the arbiter: {only_relay}"
     );
+    // On those steps: how late the relay was (a shared stall puts it near the period too).
+    let mut near: Vec<f64> = arb_lat
+        .iter()
+        .zip(&relay_lat)
+        .filter(|(a, r)| missed(a, period_ms) && !missed(r, period_ms))
+        .filter_map(|(_, r)| *r)
+        .collect();
+    near.sort_by(f64::total_cmp);
+    if !near.is_empty() {
+        println!(
+            "  the relay on those steps: min {:.3} ms, median {:.3} ms (period {period_ms:.3} ms)",
+            near[0],
+            percentile(&near, 0.5)
+        );
+    }
     match last_diag
         .as_ref()
         .and_then(|d| d.status.iter().find(|s| s.name.ends_with(": arbitration")))
