@@ -184,6 +184,8 @@ pub struct Outcome {
     /// On demand: the expert was asked for this step (its answer came, or it was still
     /// pending when the step was decided).
     pub expert_asked: bool,
+    /// When the observation arrived (the `now` of its [`Arbiter::on_observation`]).
+    pub opened: Instant,
 }
 
 impl Outcome {
@@ -467,7 +469,7 @@ impl Arbiter {
         // The step being decided, else the last one decided.
         let last_seen = self.pending.as_ref().map(|p| p.id).or(self.last_done);
         if let Some(why) = self.refusal(id, last_seen) {
-            out.push(self.refuse(&obs, why));
+            out.push(self.refuse(&obs, why, now));
             return out;
         }
         // The last step seen of this episode: a gap after it is steps never observed.
@@ -560,7 +562,7 @@ impl Arbiter {
     }
 
     /// The Decision for a refused observation: no command, nothing else changes.
-    fn refuse(&mut self, obs: &Observation, why: Refusal) -> Outcome {
+    fn refuse(&mut self, obs: &Observation, why: Refusal, now: Instant) -> Outcome {
         let c = &mut self.counters;
         c.refused_observations += 1;
         match why {
@@ -591,6 +593,7 @@ impl Arbiter {
             query: None,
             latency: Duration::ZERO,
             expert_asked: false,
+            opened: now,
         }
     }
 
@@ -928,6 +931,7 @@ impl Arbiter {
             query,
             latency: now.saturating_duration_since(p.opened),
             expert_asked: p.asked,
+            opened: p.opened,
         })
     }
 }

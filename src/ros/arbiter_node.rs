@@ -37,6 +37,7 @@ use ros2_client::ParameterValue;
 use super::arbiter_params::Settings;
 use super::diagnostics::{self, RecordingState, Snapshot};
 use super::recorder::{Recorder, RecorderTopics};
+use super::step_timing::StepTiming;
 use super::RosError;
 use crate::arbiter::{Arbiter, Counters, EpisodeStats, Mode, Outcome};
 use crate::core::dataset::Dataset;
@@ -173,6 +174,13 @@ pub struct ArbiterNode {
     prev_unrecorded: u64,
     /// Who was in control in the last Handover sent.
     in_control: Option<u8>,
+    /// Observation received -> command handed to [`Outputs::command`], per step.
+    step_timing: StepTiming,
+    /// The event that completed the step (its last input, or its deadline) -> command handed
+    /// out: the arbiter's own work, without the wait for its inputs.
+    step_work: StepTiming,
+    /// The in-process novice's buffer (`novice: in_process`).
+    novice_scratch: Vec<f64>,
 }
 
 impl ArbiterNode {
@@ -258,6 +266,9 @@ impl ArbiterNode {
             prev_counters: Counters::default(),
             prev_unrecorded: 0,
             in_control: None,
+            step_timing: StepTiming::new(),
+            step_work: StepTiming::new(),
+            novice_scratch: Vec::new(),
             settings,
             fqn,
             arb,
@@ -286,6 +297,21 @@ impl ArbiterNode {
     pub fn on_observation(&mut self, o: Observation, now: Instant, out: &mut dyn Outputs) {
         self.last_obs = Some(now);
         self.rec.observation(&o);
+        let novice = match (self.settings.novice_in_process, self.arb.model()) {
+            (true, Some(m)) => {
+                super::in_process_novice::novice_command(m, &o, &mut self.novice_scratch)
+            }
+            _ => None,
+        };
+        // The in-process novice's command goes in first, as one that came before its
+        // observation: the observation finds it, and the gate decides once (after it, a probe
+        // without the novice and then the decision with it were two M-pass predictions).
+        if let Some(c) = novice {
+            self.last_novice = Some(now);
+            self.rec.novice(&c);
+            let outs = self.arb.on_novice(c, now);
+            self.emit_all(outs, out);
+        }
         let outs = self.arb.on_observation(o, now);
         self.emit_all(outs, out);
     }
@@ -504,6 +530,8 @@ impl ArbiterNode {
             previous_labels_unrecorded: self.prev_unrecorded,
             last_latency: self.last_latency,
             max_latency: (self.max_latency > Duration::ZERO).then_some(self.max_latency),
+            step_times: self.step_timing.summary(),
+            step_work: self.step_work.summary(),
         };
         out.diagnostics(diagnostics::build(&snap));
         self.prev_counters = self.arb.counters().clone();
@@ -550,6 +578,14 @@ impl ArbiterNode {
     }
     pub fn training(&self) -> bool {
         self.training
+    }
+    /// Observation received -> command handed out, per step since the start.
+    pub fn step_timing(&self) -> &StepTiming {
+        &self.step_timing
+    }
+    /// The step's last input (or deadline) -> command handed out, per step since the start.
+    pub fn step_work(&self) -> &StepTiming {
+        &self.step_work
     }
 
     fn min_samples(&self) -> usize {
@@ -640,6 +676,11 @@ impl ArbiterNode {
                 cmd.header.frame_id = frame.clone();
             }
             out.command(cmd);
+            let handed = Instant::now();
+            self.step_timing
+                .record(handed.saturating_duration_since(o.opened));
+            self.step_work
+                .record(handed.saturating_duration_since(o.opened + o.latency));
             self.handover(&decision, o.expert_asked, out);
             self.last_latency = Some(o.latency);
             self.max_latency = self.max_latency.max(o.latency);
