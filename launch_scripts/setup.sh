@@ -128,9 +128,9 @@ if [[ $DO_PY -eq 1 ]]; then
         run_logged "$BUILD/pip.log" "${PIP[@]}" "${REQ_ARGS[@]}"
         if [[ $RELOCK -eq 1 ]]; then
             {
-                echo "# Every package of the tested venv, pinned (pip freeze). Written by setup.sh --relock;"
+                echo "# Every package of the tested venv, pinned (pip freeze, less the editable sim_bridge). Written by setup.sh --relock;"
                 echo "# used as a pip constraints file, so it pins versions without installing anything."
-                "$VENV/bin/python" -m pip freeze --disable-pip-version-check | grep -v '^bagger' | LC_ALL=C sort -f
+                "$VENV/bin/python" -m pip freeze --disable-pip-version-check | grep -v -e '^bagger' -e '^-e ' | LC_ALL=C sort -f
             } >"$LOCK"
             say "wrote ${LOCK#"$ROOT"/}"
             PIP_HASH="$(hash_files "${REQS[@]}" "$LOCK")"
