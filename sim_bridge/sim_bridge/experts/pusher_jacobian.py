@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from scipy.optimize import least_squares
 
 from ..tasks.base import gymnasium_asset
 
@@ -74,20 +75,25 @@ def fork_frame(d: np.ndarray, side: float, face: float) -> np.ndarray:
 @dataclass
 class PusherJacobian:
     s: float = 0.012  # pressed: the object's centre this far from the bar's and the prong's axes (m)
-    lead: float = 0.0  # push target: the corner point this far ahead of the object's centre (m)
+    lead: float = 0.01  # push target: the corner point this far ahead of the object's centre (m)
     standoff: float = 0.035  # approach point: the corner point this far behind the object (m)
     z_push: float = OBJECT_Z
-    z_high: float = -0.16  # approach height: the fork's capsules clear the object's top (-0.225)
+    z_high: float = -0.19  # approach height: the fork's capsules clear the object's top (-0.225)
     descend_xy: float = 0.015  # within this of the approach point in the plane: go down (m)
+    push_xy: float = 0.045  # push once this near the approach point in the plane (m) ...
+    low_tol: float = 0.025  # ... and this near the push height (m)
     step_max: float = 0.4  # the IK goal at most this far from the corner point (m)
     omega: float = 10.0  # joint loop's natural frequency (rad/s); critically damped
     u_max: float = 2.0  # torque cap (N m): the actuators' ctrlrange
     damping: float = 0.02  # damped least squares
-    w_rot: float = 0.3  # level rows' weight (m per rad) against the position rows
-    w_yaw: float = 0.0  # yaw row's weight
-    elbow_min: float = -0.22  # lowest elbow height (m): the table is at -0.325
+    w_rot: float = 0.15  # level rows' weight (m per rad) against the position rows
+    w_yaw: float = 0.06  # yaw row's weight (approach)
+    w_yaw_push: float = 0.06  # ... and while pushing
+    elbow_min: float = -0.24  # lowest elbow height (m): the table is at -0.325
     limit_margin: float = 0.08  # rad: IK targets this far inside the joint ranges
-    iterations: int = 8
+    w_elbow: float = 3.0
+    nfev: int = 16  # IK evaluations per step (warm-started from the last step's solution)
+    starts: int = 2  # IK starts per corner and face at an episode's first step
     name: str = "pusher_jacobian"
     _model: mujoco.MjModel = field(init=False, repr=False)
     _data: mujoco.MjData = field(init=False, repr=False)
@@ -101,11 +107,14 @@ class PusherJacobian:
         self._joint_damping = self._model.dof_damping[:ARM].copy()
         self._mass = np.zeros((self._model.nv, self._model.nv))
         self._choice: tuple[float, float] | None = None
+        self._q_ref: np.ndarray | None = None
+        self._w_yaw_now = self.w_yaw
         self._pushing = False
         self._descending = False
 
     def reset(self) -> None:
         self._choice = None
+        self._q_ref = None
         self._pushing = False
         self._descending = False
 
@@ -131,44 +140,45 @@ class PusherJacobian:
         r = dat.xmat[self._tips].reshape(3, 3).copy()
         return dat.xpos[self._tips] + r @ corner, r
 
-    def _choose(self, q: np.ndarray, d: np.ndarray) -> tuple[float, float]:
-        _, r_now = self._fk(q, np.zeros(3))
-        best = min(((side, face) for side in (1.0, -1.0) for face in (1.0, -1.0)),
-                   key=lambda c: float(np.linalg.norm(_rotvec(fork_frame(d, *c) @ r_now.T))))
-        return best
+    def _residual(self, q: np.ndarray, corner: np.ndarray, target: np.ndarray,
+                  r_des: np.ndarray) -> np.ndarray:
+        point, r = self._fk(q, corner)
+        e_rot = _rotvec(r_des @ r.T)
+        elbow_z = float(self._data.xpos[self._elbow][2])
+        return np.concatenate([
+            point - target, self.w_rot * e_rot[:2], [self._w_yaw_now * e_rot[2]],
+            [self.w_elbow * max(0.0, self.elbow_min - elbow_z)],
+        ])
 
-    def _ik(self, q0: np.ndarray, corner: np.ndarray, target: np.ndarray, r_des: np.ndarray) -> np.ndarray:
-        m, dat = self._model, self._data
+    def _ik(self, q0: np.ndarray, corner: np.ndarray, target: np.ndarray, r_des: np.ndarray,
+            nfev: int) -> tuple[np.ndarray, float]:
+        """Bounded least squares (scipy's trust-region reflective) on the corner point's
+        position, the fork's level and yaw and the elbow's height; (joints, cost)."""
         lo = self._range[:, 0] + self.limit_margin
         hi = self._range[:, 1] - self.limit_margin
-        q = np.clip(q0.copy(), lo, hi)
-        jp = np.zeros((3, m.nv))
-        jr = np.zeros((3, m.nv))
-        je = np.zeros((3, m.nv))
-        for _ in range(self.iterations):
-            point, r = self._fk(q, corner)
-            mujoco.mj_comPos(m, dat)
-            mujoco.mj_jac(m, dat, jp, jr, point, self._tips)
-            mujoco.mj_jacBody(m, dat, je, None, self._elbow)
-            # Orientation rows: level (the fork's z on the world's, weighted w_rot) and yaw (its x
-            # on r_des's, weighted w_yaw: the arm's kinematics tie the fork's yaw to the
-            # forearm's heading, so the yaw gives way first).
-            e_rot = _rotvec(r_des @ r.T)
-            w3 = np.array([self.w_rot, self.w_rot, self.w_yaw])
-            err = np.concatenate([target - point, w3 * e_rot])
-            rows = [jp[:, :ARM], w3[:, None] * jr[:, :ARM]]
-            elbow_z = float(dat.xpos[self._elbow][2])
-            if elbow_z < self.elbow_min:
-                rows.append(je[2:3, :ARM])
-                err = np.concatenate([err, [self.elbow_min - elbow_z]])
-            jac = np.vstack(rows)
-            jjt = jac @ jac.T + self.damping**2 * np.eye(len(err))
-            dq = jac.T @ np.linalg.solve(jjt, err)
-            # The posture pulled towards the start (the null space of the task rows).
-            null = np.eye(ARM) - jac.T @ np.linalg.solve(jjt, jac)
-            dq += null @ (0.1 * (q0 - q))
-            q = np.clip(q + dq, lo, hi)
-        return q
+        sol = least_squares(self._residual, np.clip(q0, lo + 1e-9, hi - 1e-9), bounds=(lo, hi),
+                            args=(corner, target, r_des), max_nfev=nfev, diff_step=1e-4)
+        return sol.x, float(sol.fun @ sol.fun)
+
+    def _start(self, q: np.ndarray, obj: np.ndarray, d: np.ndarray) -> None:
+        """The episode's first step: which corner and face, and a posture for the approach
+        point, the best of several starts of the IK."""
+        self._w_yaw_now = self.w_yaw
+        rng = np.random.default_rng(0)
+        lo = self._range[:, 0] + self.limit_margin
+        hi = self._range[:, 1] - self.limit_margin
+        pre = obj[:2] - d * self.standoff
+        target = np.array([pre[0], pre[1], self.z_push])
+        best: tuple[float, tuple[float, float], np.ndarray] | None = None
+        for side in (1.0, -1.0):
+            for face in (1.0, -1.0):
+                for k in range(self.starts):
+                    q0 = q if k == 0 else rng.uniform(lo, hi)
+                    qs, cost = self._ik(q0, self._corner(side), target, fork_frame(d, side, face), 40)
+                    if best is None or cost < best[0]:
+                        best = (cost, (side, face), qs)
+        assert best is not None
+        self._choice, self._q_ref = best[1], best[2]
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         o = np.asarray(observation, dtype=np.float64)
@@ -177,8 +187,9 @@ class PusherJacobian:
         to_goal = goal[:2] - obj[:2]
         left = float(np.linalg.norm(to_goal))
         d = to_goal / left if left > 1e-9 else np.array([1.0, 0.0])
-        if self._choice is None:
-            self._choice = self._choose(q, d)
+        if self._choice is None or self._q_ref is None:
+            self._start(q, obj, d)
+        assert self._choice is not None and self._q_ref is not None
         side, face = self._choice
         r_des = fork_frame(d, side, face)
         _, r_now = self._fk(q, np.zeros(3))
@@ -191,10 +202,10 @@ class PusherJacobian:
         rel = point[:2] - obj[:2]
         along = float(rel @ d)
         across = float(rel @ np.array([-d[1], d[0]]))
-        low = abs(point[2] - self.z_push) < 0.012
+        low = abs(point[2] - self.z_push) < self.low_tol
         if self._pushing and (abs(across) > 0.03 or along < -self.standoff - 0.03 or not low):
             self._pushing = False
-        if not self._pushing and low and float(np.linalg.norm(point[:2] - pre)) < 2 * self.descend_xy:
+        if not self._pushing and low and float(np.linalg.norm(point[:2] - pre)) < self.push_xy:
             self._pushing = True
         if self._pushing:
             # Slow down in the last 2 cm so that the object stops on the goal.
@@ -216,7 +227,9 @@ class PusherJacobian:
         n = float(np.linalg.norm(step))
         if n > self.step_max:
             target = point + step * (self.step_max / n)
-        q_des = self._ik(q, corner, target, r_des)
+        self._w_yaw_now = self.w_yaw_push if self._pushing else self.w_yaw
+        q_des, _ = self._ik(self._q_ref, corner, target, r_des, self.nfev)
+        self._q_ref = q_des
 
         m, dat = self._model, self._data
         dat.qpos[:ARM] = q
