@@ -1,6 +1,6 @@
 """The Pusher expert (experts/pusher_jacobian.py) on held-out seeds: safe, torque-capped, and it
-moves the object towards the goal. Its success rate (5 of 100 on seeds 1000-1099) is far below
-issue 13's 90% target, which the object's contact physics put out of its reach in most seeds
+moves the object to the goal in most seeds. Its success rate (66 of 100 on seeds 1000-1099)
+is below issue 13's 90% target, near which the object's contact physics put an upper bound
 (docs/RESULTS.md, "Pusher"); these tests pin what it does do."""
 
 from __future__ import annotations
@@ -8,7 +8,6 @@ from __future__ import annotations
 import re
 
 import numpy as np
-import pytest
 
 from sim_bridge.__main__ import main, make_expert
 from sim_bridge.experts.pusher_jacobian import PusherJacobian
@@ -40,18 +39,14 @@ def test_the_expert_is_safe_capped_and_never_pushes_the_object_away() -> None:
         assert d1 <= d0 + 0.005, f"seed {seed}: object pushed away ({d0:.3f} -> {d1:.3f} m)"
 
 
-@pytest.mark.parametrize("seed", [1000])
-def test_the_expert_pushes_the_object_most_of_the_way(seed: int) -> None:
-    d0, d1, _, _ = run(seed, PusherJacobian(), Pusher())
-    assert d1 < 0.5 * d0, f"seed {seed}: {d0:.3f} -> {d1:.3f} m"
-
-
-def test_the_expert_moves_most_objects_5_cm_closer() -> None:
-    # Measured: 7 of these 10 seeds, the mean distance 0.262 -> 0.194 m.
+def test_the_expert_succeeds_on_half_of_a_handful_of_held_out_seeds() -> None:
+    # Measured on seeds 1000-1009: 4 successes (1000, 1001, 1002, 1006: final distances
+    # 0.3-2.4 cm), and 66 of 100 on 1000-1099; the floor leaves room for one more miss.
     task, expert = Pusher(), PusherJacobian()
     d = np.array([run(seed, expert, task)[:2] for seed in SEEDS])
-    assert int((d[:, 1] < d[:, 0] - 0.05).sum()) >= 6, d
-    assert d[:, 1].mean() < 0.8 * d[:, 0].mean(), d
+    successes = int((d[:, 1] < task.success_radius).sum())
+    assert successes >= 3, d
+    assert d[:, 1].mean() < 0.6 * d[:, 0].mean(), d
 
 
 def test_the_expert_sees_only_the_observation() -> None:

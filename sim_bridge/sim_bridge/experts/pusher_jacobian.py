@@ -91,8 +91,9 @@ class PusherJacobian:
     w_yaw_push: float = 0.06  # ... and while pushing
     elbow_min: float = -0.24  # lowest elbow height (m): the table is at -0.325
     limit_margin: float = 0.08  # rad: IK targets this far inside the joint ranges
+    brake_s: float = 0.1  # look-ahead for the joint stops (s)
     w_elbow: float = 3.0
-    nfev: int = 16  # IK evaluations per step (warm-started from the last step's solution)
+    nfev: int = 8  # IK evaluations per step (warm-started from the last step's solution)
     starts: int = 2  # IK starts per corner and face at an episode's first step
     name: str = "pusher_jacobian"
     _model: mujoco.MjModel = field(init=False, repr=False)
@@ -195,7 +196,10 @@ class PusherJacobian:
         _, r_now = self._fk(q, np.zeros(3))
         # Steer (the corner point off the bisector) only while pushing: the approach point
         # stays put while the fork turns.
-        corner = self._corner(side, r_now.T @ np.array([d[0], d[1], 0.0]) if self._pushing else None)
+        if self._pushing:
+            corner = self._corner(side, r_now.T @ np.array([d[0], d[1], 0.0]))
+        else:
+            corner = self._corner(side)
         point, _ = self._fk(q, corner)
 
         pre = obj[:2] - d * self.standoff
@@ -240,5 +244,9 @@ class PusherJacobian:
         mass = self._mass[:ARM, :ARM]
         w = self.omega
         acc = w * w * (q_des - q) - 2.0 * w * qd
+        # A joint that would reach its stop within brake_s at its present speed is braked.
+        ahead = q + qd * self.brake_s
+        near_stop = ((ahead < self._range[:, 0] + 0.02) & (qd < 0)) | ((ahead > self._range[:, 1] - 0.02) & (qd > 0))
+        acc = np.where(near_stop, np.minimum(acc * np.sign(qd), 0.0) * np.sign(qd) - qd / self.brake_s, acc)
         u = mass @ acc + self._joint_damping * qd + dat.qfrc_bias[:ARM]
         return np.clip(u, -self.u_max, self.u_max)
