@@ -32,6 +32,13 @@ class Run:
     fallbacks: int
     wall_s: float
     terminated: list[bool] = field(default_factory=list)
+    # Per episode: any safety event (metrics.csv's `unsafe`: a joint-limit hit, an arm contact,
+    # the object off the table) or the task ending itself (Hopper's fall).
+    unsafe: list[bool] = field(default_factory=list)
+    # Per episode, for the arm: whether it had each kind of event (all False without the columns).
+    joint_limit: list[bool] = field(default_factory=list)
+    contact: list[bool] = field(default_factory=list)
+    object_off: list[bool] = field(default_factory=list)
 
     @property
     def total_queries(self) -> int:
@@ -57,6 +64,16 @@ def _mean_std(xs: list[float]) -> tuple[float, float]:
     return m, math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
 
 
+def _flag(text: str | None) -> bool:
+    """A count or flag column: nonzero (absent or empty: False)."""
+    if text is None or text.strip() in ("", "False"):
+        return False
+    try:
+        return float(text) != 0
+    except ValueError:
+        return text.strip() == "True"
+
+
 def load(root: Path) -> dict[str, Config]:
     configs: dict[str, Config] = {}
     for csv_path in sorted(root.glob("*/seed-*/metrics.csv")):
@@ -73,7 +90,11 @@ def load(root: Path) -> dict[str, Config]:
             queries=[int(r["queries"]) for r in rows],
             fallbacks=sum(int(r["fallbacks"]) for r in rows),
             wall_s=sum(float(r["wall_s"]) for r in rows),
-            terminated=[r.get("terminated", "0") not in ("0", "", "False") for r in rows],
+            terminated=[_flag(r.get("terminated")) for r in rows],
+            unsafe=[_flag(r.get("unsafe")) or _flag(r.get("terminated")) for r in rows],
+            joint_limit=[_flag(r.get("joint_limit_hits")) for r in rows],
+            contact=[_flag(r.get("arm_contacts")) for r in rows],
+            object_off=[_flag(r.get("object_off_table")) for r in rows],
         )
         configs.setdefault(name, Config(name)).runs.append(run)
     return configs
@@ -155,6 +176,11 @@ def summarise(configs: dict[str, Config]) -> dict:
             "mean_curve_unsafe_episodes": unsafe,
             "run_episodes_unsafe_vs_same_seed_expert": worse_paired,
             "terminated_episodes": sum(sum(r.terminated) for r in c.runs),
+            # The arm's "fall": an episode with any safety event.
+            "unsafe_episodes": sum(sum(r.unsafe) for r in c.runs),
+            "joint_limit_episodes": sum(sum(r.joint_limit) for r in c.runs),
+            "arm_contact_episodes": sum(sum(r.contact) for r in c.runs),
+            "object_off_episodes": sum(sum(r.object_off) for r in c.runs),
             "run_episodes_paired": len(paired),
             "worst_episode_return": min(x for r in c.runs for x in r.returns),
             "first_episode_return_mean": mean_ep[0] if mean_ep else math.nan,
@@ -167,8 +193,9 @@ def table_markdown(summary: dict) -> str:
     lines = [
         "| configuration | seeds | episodes | queries (mean +- std) | queries / DAgger's | "
         "cumulative reward (mean +- std) | worst episode | episodes ended by the task | "
+        "unsafe episodes (joint limit / arm contact / object off) | "
         f"mean-curve episodes {rule} | run episodes {rule} on the same seed |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in summary["configs"].items():
         ratio = s["queries_vs_dagger"]
@@ -178,6 +205,8 @@ def table_markdown(summary: dict) -> str:
             f"| {s['cumulative_reward_mean']:.1f} +- {s['cumulative_reward_std']:.1f} "
             f"| {s['worst_episode_return']:.2f} "
             f"| {s['terminated_episodes']} "
+            f"| {s['unsafe_episodes']} ({s['joint_limit_episodes']} / {s['arm_contact_episodes']} / "
+            f"{s['object_off_episodes']}) "
             f"| {len(s['mean_curve_unsafe_episodes'])} "
             f"| {s['run_episodes_unsafe_vs_same_seed_expert']} of {s['run_episodes_paired']} |"
         )

@@ -11,7 +11,7 @@ from sim_bridge.report import main
 
 
 def _write_run(path: Path, returns: list[float], queries: list[int], expert: list[int],
-               terminated: list[int] | None = None) -> None:
+               terminated: list[int] | None = None, safety: list[dict] | None = None) -> None:
     path.mkdir(parents=True)
     with (path / "metrics.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)
@@ -20,6 +20,7 @@ def _write_run(path: Path, returns: list[float], queries: list[int], expert: lis
             row = {c: 0 for c in COLUMNS}
             row.update(episode=e, episode_return=r, length=50, queries=q, expert_steps=x, wall_s=0.1,
                        terminated=(terminated or [0] * len(returns))[e])
+            row.update((safety or [{}] * len(returns))[e])
             w.writerow(row)
 
 
@@ -64,10 +65,24 @@ def test_positive_rewards_count_falls_and_episodes_below_half_the_expert(tmp_pat
     assert s["safety_rule"] == "below half the expert's return"
     b, d = s["configs"]["bagger"], s["configs"]["dagger"]
     assert b["terminated_episodes"] == 1 and d["terminated_episodes"] == 1
+    assert b["unsafe_episodes"] == 1  # a fall is unsafe
     assert b["run_episodes_unsafe_vs_same_seed_expert"] == 1  # 1400 < 1500
     assert d["run_episodes_unsafe_vs_same_seed_expert"] == 1  # 1000 < 1500, 2000 is not
     assert d["mean_curve_unsafe_episodes"] == [0]
     assert "below half the expert's return" in (tmp_path / "report/table.md").read_text()
+
+
+def test_the_arms_safety_events_are_its_falls(tmp_path: Path) -> None:
+    # Pusher-like: an episode with a joint-limit hit, an arm contact or the object off the
+    # table is unsafe (the arm's fall), counted per kind and in all.
+    _write_run(tmp_path / "expert_only/seed-0", [-50.0, -50.0, -50.0], [0, 0, 0], [100] * 3)
+    _write_run(tmp_path / "bagger/seed-0", [-50.0, -60.0, -70.0], [100, 5, 5], [100, 5, 5], safety=[
+        {}, {"joint_limit_hits": 3, "arm_contacts": 2, "unsafe": 1}, {"object_off_table": 4, "unsafe": 1}])
+    assert main([str(tmp_path)]) == 0
+    b = json.loads((tmp_path / "report/summary.json").read_text())["configs"]["bagger"]
+    assert (b["unsafe_episodes"], b["joint_limit_episodes"], b["arm_contact_episodes"],
+            b["object_off_episodes"], b["terminated_episodes"]) == (2, 1, 1, 1, 0)
+    assert "| 2 (1 / 1 / 1) |" in (tmp_path / "report/table.md").read_text()
 
 
 def test_empty_directory_is_a_clear_error(tmp_path: Path, capsys) -> None:
