@@ -94,7 +94,7 @@ class PusherJacobian:
     brake_s: float = 0.1  # look-ahead for the joint stops (s)
     w_elbow: float = 3.0
     nfev: int = 8  # IK evaluations per step (warm-started from the last step's solution)
-    starts: int = 2  # IK starts per corner and face at an episode's first step
+    starts: int = 1  # IK starts per corner and face at an episode's first step
     name: str = "pusher_jacobian"
     _model: mujoco.MjModel = field(init=False, repr=False)
     _data: mujoco.MjData = field(init=False, repr=False)
