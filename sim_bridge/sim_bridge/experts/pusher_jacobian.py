@@ -14,21 +14,24 @@ deepest (at -0.26 the contact's normal turns vertical past 5.5 cm of overlap).
 
 From the observation alone (arm joints and velocities, object and goal positions), on the
 expert's own copy of pusher_v5.xml, every step:
-  * d = unit(goal - object); the corner point (where the object's centre sits when it is pressed
-    `s` from both the bar's and the prong's axes) and the fork's orientation (level, the corner's
-    bisector along d) follow from d;
-  * approach: the corner point `standoff` behind the object on the goal line, at `z_high` (the
+  * d = unit(goal - object); the corner (which prong's, fork face up or down) is chosen at an
+    episode's first step, from IK of the approach pose, and kept;
+  * approach: the corner point (where the object's centre sits when pressed `s` from both the
+    bar's and the prong's axes) `standoff` behind the object on the goal line, at `z_high` (the
     fork clear of the object's top) until within `descend_xy` of that point in the plane, then
-    down to the object's mid-height; push (once there): the corner point on the object's centre,
-    `lead` ahead of it along d;
-  * inverse kinematics: damped least squares on the corner point's position and the fork's
-    orientation (mj_jac), the elbow kept above `elbow_min` (the forearm clear of the table), a
-    pull towards the present posture in the null space, joints kept `limit_margin` inside
-    their ranges; a few iterations from the present joints;
-  * torques: u = M (w^2 (q* - q) + 2 w (qd* - qd)) + D qd + qfrc_bias, with M, D and the bias
-    of the model at the observed state, clipped to +-u_max (the ctrlrange).
-The side (which corner, fork face up or down) is chosen at the first step of an episode as the
-one nearest the arm's present orientation, and kept.
+    down to the object's mid-height; push (once there): the corner point `lead` ahead of the
+    object's centre along d, moved off the bisector so that the two contacts' normal forces
+    add up along d at the fork's present yaw (the arm's kinematics rarely give the bisector's);
+  * inverse kinematics: bounded least squares (scipy's trust-region reflective, joints
+    `limit_margin` inside their ranges) on the corner point's position, the fork's level
+    (`w_rot`) and yaw (`w_yaw`) and the elbow above `elbow_min` (its capsule clear of the
+    table), warm-started from the last step's solution;
+  * torques: u = M (w^2 (q* - q) - 2 w qd) + D qd + qfrc_bias, with M, D and the bias of the
+    model at the observed state; a joint that would reach its stop within `brake_s` is braked;
+    clipped to +-u_max (the ctrlrange).
+Measured (seeds 1000-1099): 65 of 100 within 5 cm of the goal, no safety event; the misses are
+objects the arm reaches late or not at all with the fork level and the elbow clear of the
+table, and the farthest objects (docs/RESULTS.md, "Pusher").
 """
 
 from __future__ import annotations
