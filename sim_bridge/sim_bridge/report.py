@@ -147,6 +147,8 @@ def summarise(configs: dict[str, Config]) -> dict:
     ref = configs.get(REFERENCE)
     expert_ep = _mean_std([x for r in ref.runs for x in r.returns])[0] if ref else math.nan
     out: dict = {"expert_return_per_episode": expert_ep, "safety_rule": safety_rule(expert_ep),
+                 "expert_unsafe_episodes": sum(sum(r.unsafe) for r in ref.runs) if ref else 0,
+                 "expert_episodes": sum(len(r.returns) for r in ref.runs) if ref else 0,
                  "configs": {}}
     dagger = configs.get("dagger")
     dagger_q = _mean_std([r.total_queries for r in dagger.runs])[0] if dagger else math.nan
@@ -213,7 +215,9 @@ def table_markdown(summary: dict) -> str:
     e = summary["expert_return_per_episode"]
     if not math.isnan(e):
         lines.append("")
-        lines.append(f"Expert alone (gate expert_only, same seeds and targets): {e:.2f} per episode.")
+        unsafe = summary.get("expert_unsafe_episodes", 0)
+        tail = f"; unsafe episodes {unsafe} of {summary.get('expert_episodes', 0)}" if unsafe else ""
+        lines.append(f"Expert alone (gate expert_only, same seeds and targets): {e:.2f} per episode{tail}.")
     return "\n".join(lines) + "\n"
 
 

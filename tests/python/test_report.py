@@ -75,14 +75,17 @@ def test_positive_rewards_count_falls_and_episodes_below_half_the_expert(tmp_pat
 def test_the_arms_safety_events_are_its_falls(tmp_path: Path) -> None:
     # Pusher-like: an episode with a joint-limit hit, an arm contact or the object off the
     # table is unsafe (the arm's fall), counted per kind and in all.
-    _write_run(tmp_path / "expert_only/seed-0", [-50.0, -50.0, -50.0], [0, 0, 0], [100] * 3)
+    _write_run(tmp_path / "expert_only/seed-0", [-50.0, -50.0, -50.0], [0, 0, 0], [100] * 3,
+               safety=[{}, {}, {"arm_contacts": 1, "unsafe": 1}])
     _write_run(tmp_path / "bagger/seed-0", [-50.0, -60.0, -70.0], [100, 5, 5], [100, 5, 5], safety=[
         {}, {"joint_limit_hits": 3, "arm_contacts": 2, "unsafe": 1}, {"object_off_table": 4, "unsafe": 1}])
     assert main([str(tmp_path)]) == 0
     b = json.loads((tmp_path / "report/summary.json").read_text())["configs"]["bagger"]
     assert (b["unsafe_episodes"], b["joint_limit_episodes"], b["arm_contact_episodes"],
             b["object_off_episodes"], b["terminated_episodes"]) == (2, 1, 1, 1, 0)
-    assert "| 2 (1 / 1 / 1) |" in (tmp_path / "report/table.md").read_text()
+    table = (tmp_path / "report/table.md").read_text()
+    assert "| 2 (1 / 1 / 1) |" in table
+    assert "-50.00 per episode; unsafe episodes 1 of 3." in table
 
 
 def test_empty_directory_is_a_clear_error(tmp_path: Path, capsys) -> None:
