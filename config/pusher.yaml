@@ -1,8 +1,11 @@
 # bagger parameters for MuJoCo Pusher (Gymnasium Pusher-v5, a 7-DoF arm pushing a cylinder to a
 # goal). Observation: 23 numbers (arm qpos[:7], qvel[:7], fingertip, object and goal positions);
 # expert: sim_bridge's Jacobian controller (experts/pusher_jacobian.py).
-# Not yet tuned in the loop (issue 13's Table I for the arm does that): tau, the novelty prior and
-# the network are scaled from config/reacher.yaml as noted below.
+# Measured in the loop (docs/RESULTS.md, "Pusher"): with these settings BAgger (and with the
+# prior) runs 5 seeds x 50 episodes with the expert's reward and no more unsafe episodes than
+# the expert alone (8 of 250), giving the arm to the expert on 95-99.9% of the steps (the novice
+# cannot imitate this expert); tau 1.0 / 2.0 (prior std 0.8 / 1.6) let the novice act on 4% /
+# 13% of the steps of 20 episodes with 2 / 4 unsafe episodes against the expert's 1.
 /**/bagger_arbiter:
   ros__parameters:
     gate: bagger
