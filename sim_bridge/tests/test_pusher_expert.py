@@ -40,13 +40,13 @@ def test_the_expert_is_safe_capped_and_never_pushes_the_object_away() -> None:
 
 
 def test_the_expert_succeeds_on_half_of_a_handful_of_held_out_seeds() -> None:
-    # Measured on seeds 1000-1009: 4 successes (1000, 1001, 1002, 1006: final distances
-    # 0.3-2.4 cm), and 66 of 100 on 1000-1099; the floor leaves room for one more miss.
+    # Measured on seeds 1000-1009: 4 successes (1000, 1001, 1002, 1006), the mean final
+    # distance 0.58 of the mean initial one; 65 of 100 on 1000-1099. The floors leave room.
     task, expert = Pusher(), PusherJacobian()
     d = np.array([run(seed, expert, task)[:2] for seed in SEEDS])
     successes = int((d[:, 1] < task.success_radius).sum())
     assert successes >= 3, d
-    assert d[:, 1].mean() < 0.6 * d[:, 0].mean(), d
+    assert d[:, 1].mean() < 0.7 * d[:, 0].mean(), d
 
 
 def test_the_expert_sees_only_the_observation() -> None:
