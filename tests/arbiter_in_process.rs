@@ -5,8 +5,8 @@ use std::time::{Duration, Instant};
 
 use bagger::core::policy::NovicePolicy;
 use bagger::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, Header, Observation,
-    PolicyUpdate, Source,
+    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, Handover,
+    Header, Observation, PolicyUpdate, Source,
 };
 use bagger::ros::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob};
 use bagger::ros::arbiter_params::{param_specs, Settings};
@@ -42,6 +42,9 @@ impl Outputs for Captured {
     fn train(&mut self, job: TrainJob) {
         self.jobs.push(job);
     }
+    // Streamed expert: no requests; who is in control is checked in tests/expert_on_demand.rs.
+    fn expert_request(&mut self, _: ExpertRequest) {}
+    fn handover(&mut self, _: Handover) {}
 }
 
 fn node(overrides: &[(&str, &str)]) -> ArbiterNode {
