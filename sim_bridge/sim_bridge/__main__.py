@@ -1,4 +1,4 @@
-"""`python -m sim_bridge {sim,expert,eval-expert,render} ... [--ros-args ...]`."""
+"""`python -m sim_bridge {sim,expert,teleop,eval-expert,render} ... [--ros-args ...]`."""
 
 from __future__ import annotations
 
@@ -24,6 +24,20 @@ def _episodes_list(text: str) -> tuple[int, ...]:
         return tuple(int(x) for x in text.split(",") if x.strip())
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected episode numbers like 0,19, got {text!r}") from None
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 1,0, got {text!r}") from None
+
+
+def _float_list(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers like 0.5,-0.5, got {text!r}") from None
 
 
 def make_expert(task: str):
@@ -87,6 +101,31 @@ def build_parser() -> argparse.ArgumentParser:
                    help="make each action cost this much CPU time (a stand-in for a planner: "
                    "the expert probes its own sensitivity; the action is unchanged)")
 
+    t = sub.add_parser("teleop", help="a person as the expert: sensor_msgs/Joy on joy -> expert/command "
+                       "(teleop_twist_joy's conventions; each flag is also a ROS parameter of the same "
+                       "name with _ for -)")
+    t.add_argument("--task", choices=sorted(TASKS), default="reacher",
+                   help="gives act_dim (default reacher: 2)")
+    t.add_argument("--act-dim", type=int, default=None, help="action dimensions (default: the task's)")
+    t.add_argument("--node-name", default="teleop")
+    t.add_argument("--mode", choices=["stream", "on-demand"], default="stream",
+                   help="stream: a command per observation; on-demand: one per expert/request "
+                   "(the arbiter's expert_mode:=on_demand)")
+    t.add_argument("--axis-action", type=_int_list, default=[],
+                   help="Joy axis per action dimension, comma-separated, -1 for none "
+                   "(default 1,0,4,3,2,5 cut to act_dim: left stick, right stick, triggers)")
+    t.add_argument("--scale-action", type=_float_list, default=[0.5],
+                   help="scale per dimension, or one for all (default 0.5); negative inverts")
+    t.add_argument("--scale-action-turbo", type=_float_list, default=[1.0],
+                   help="the scales while the turbo button is held (default 1.0)")
+    t.add_argument("--enable-button", type=int, default=0,
+                   help="the deadman button: no command unless held (default 0)")
+    t.add_argument("--enable-turbo-button", type=int, default=-1, help="turbo button (default -1: none)")
+    t.add_argument("--no-require-enable-button", dest="require_enable_button", action="store_false",
+                   help="send commands without the deadman (require_enable_button:=false)")
+    t.add_argument("--joy-timeout-s", type=float, default=0.5,
+                   help="a Joy message older than this counts as released (default 0.5; 0: never)")
+
     v = sub.add_parser("eval-expert", help="score the expert offline (no ROS) over seeds")
     v.add_argument("--task", choices=sorted(TASKS), default="reacher")
     v.add_argument("--seeds", type=int, default=100,
@@ -113,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
         return _sim(args, ros_args)
     if args.cmd == "expert":
         return _expert(args, ros_args)
+    if args.cmd == "teleop":
+        return _teleop(args, ros_args)
     if args.cmd == "eval-expert":
         return _eval_expert(args)
     if args.cmd == "render":
@@ -167,6 +208,36 @@ def _expert(args: argparse.Namespace, ros_args: list[str]) -> int:
                 time.sleep(0.5)
     except Stop:
         print(f"[expert] {en.summary()}", flush=True)
+        return 0
+
+
+def _teleop(args: argparse.Namespace, ros_args: list[str]) -> int:
+    from .ros_common import Stop, ros_node
+    from .tasks import make_task
+    from .teleop import MappingError, TeleopNode, TeleopParams
+
+    act_dim = args.act_dim if args.act_dim is not None else make_task(args.task).act_dim
+    params = TeleopParams(
+        act_dim=act_dim, mode=args.mode, axis_action=args.axis_action, scale_action=args.scale_action,
+        scale_action_turbo=args.scale_action_turbo, enable_button=args.enable_button,
+        enable_turbo_button=args.enable_turbo_button, require_enable_button=args.require_enable_button,
+        joy_timeout_s=args.joy_timeout_s,
+    )
+    tn = None
+    try:
+        with ros_node(args.node_name, ros_args) as (node, _):
+            tn = TeleopNode(node, params)
+            logging.getLogger("sim_bridge.teleop").info(
+                "teleop up (%s, enable button %d%s): %s", tn.mode, tn.params.enable_button,
+                "" if tn.params.require_enable_button else " not required", tn.teleop.mapping.table())
+            while True:
+                time.sleep(0.5)
+    except MappingError as err:
+        print(f"[teleop] ERROR: {err}", file=sys.stderr, flush=True)
+        return 2
+    except Stop:
+        if tn is not None:
+            print(f"[teleop] {tn.summary()}", flush=True)
         return 0
 
 

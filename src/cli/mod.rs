@@ -1,6 +1,7 @@
 //! The subcommands of the `bagger` binary, one module each, and the helpers they share
 //! (topic options, learner settings, progress display, one-line errors).
 pub mod arbiter;
+pub mod export;
 pub mod novice;
 pub mod recover;
 pub mod replay;
