@@ -119,10 +119,25 @@ def wait_for_line(log: Path, text: str, timeout_s: float = 60.0) -> bool:
     return False
 
 
+def start_teleop_loop(tmp_path: Path, ns: str, mode: str, *teleop_args: str) -> list:
+    """The release arbiter (`expert_mode` per `mode`; no model is ever trained, min_samples: the
+    gate gives the expert every step), bagger novice and the teleop node in place of the expert."""
+    from loop_harness import BAGGER, ros_args, spawn, start_arbiter
+
+    return [
+        start_arbiter(tmp_path, ns, params=(f"expert_mode:={mode.replace('-', '_')}", "min_samples:=100000",
+                                            "expert_timeout_ms:=500.0")),
+        spawn([BAGGER, "novice", *ros_args(ns)], tmp_path / "novice.log"),
+        spawn([sys.executable, "-m", "sim_bridge", "teleop", "--task", "reacher", "--mode", mode,
+               "--axis-action", "1,0", "--ros-args", "-r", f"__ns:={ns}",
+               "-p", f"scale_action:={SCALES}", "-p", f"enable_button:={ENABLE}", *teleop_args],
+              tmp_path / "teleop.log"),
+    ]
+
+
 def test_teleop_expert_through_the_on_demand_arbiter(tmp_path: Path, isolated_dds) -> None:
     from bagger_msgs.msg import Decision, Handover
-    from loop_harness import BAGGER, Listener, arbiter_available, expert_matched, logs, ros_args, run_sim, \
-        spawn, start_arbiter, stop
+    from loop_harness import Listener, arbiter_available, expert_matched, logs, run_sim, stop
 
     from sim_bridge.ros_common import latched
 
@@ -130,16 +145,7 @@ def test_teleop_expert_through_the_on_demand_arbiter(tmp_path: Path, isolated_dd
     if why:
         pytest.skip(why)
     ns = "/teleop"
-    # No model is ever trained (min_samples): the gate gives the expert every step.
-    procs = [
-        start_arbiter(tmp_path, ns, params=("expert_mode:=on_demand", "min_samples:=100000",
-                                            "expert_timeout_ms:=500.0")),
-        spawn([BAGGER, "novice", *ros_args(ns)], tmp_path / "novice.log"),
-        spawn([sys.executable, "-m", "sim_bridge", "teleop", "--task", "reacher", "--mode", "on-demand",
-               "--axis-action", "1,0", "--ros-args", "-r", f"__ns:={ns}",
-               "-p", f"scale_action:={SCALES}", "-p", f"enable_button:={ENABLE}",
-               "-p", "joy_timeout_s:=0.0"], tmp_path / "teleop.log"),
-    ]
+    procs = start_teleop_loop(tmp_path, ns, "on-demand", "-p", "joy_timeout_s:=0.0")
     listener = Listener(ns)
     handovers: list[Handover] = []
     listener.node.create_subscription(Handover, "arbiter/handover", handovers.append, latched())
@@ -189,3 +195,41 @@ def test_teleop_expert_through_the_on_demand_arbiter(tmp_path: Path, isolated_dd
           f"{EXPECTED}; episode 1 (released): {len(released)} safe commands; handovers "
           f"{[(h.episode, h.step, h.in_control, h.reason) for h in handovers]}; Joy messages {joy.sent}")
     print(text.strip().splitlines()[-1])
+
+
+def test_teleop_expert_streams_one_command_per_observation(tmp_path: Path, isolated_dds) -> None:
+    """Stream mode: the teleop node answers every observation (the arbiter's default
+    expert_mode), with the default Joy timeout (0.5 s) against a 20 Hz Joy publisher."""
+    from bagger_msgs.msg import Decision
+    from loop_harness import Listener, arbiter_available, expert_matched, logs, run_sim, stop
+
+    why = arbiter_available()
+    if why:
+        pytest.skip(why)
+    ns = "/teleop_stream"
+    procs = start_teleop_loop(tmp_path, ns, "stream")
+    listener = Listener(ns)
+    joy = JoyScript(listener.node)
+    try:
+        if not expert_matched(tmp_path / "arbiter.log", timeout_s=60.0):
+            print("[teleop] the arbiter announced without matching the teleop node's publisher")
+        assert wait_for_line(tmp_path / "teleop.log", "deadman held"), logs(tmp_path)
+        rc, _ = run_sim(tmp_path, ns, 1)
+        assert rc == 0, logs(tmp_path)
+        time.sleep(1.0)
+        with listener._lock:
+            decisions = list(listener.decisions)
+            commands = dict(listener.command_data)
+    finally:
+        joy.close()
+        listener.close()
+        rcs = [stop(p) for p in procs]
+    text = (tmp_path / "teleop.log").read_text(errors="replace")
+    assert len(decisions) == 50
+    by_expert = [d for d in decisions if d.source == Decision.SOURCE_EXPERT]
+    assert len(by_expert) > len(decisions) // 2, [(d.step, d.source, d.reason) for d in decisions]
+    for d in by_expert:
+        assert np.allclose(commands[(d.episode, d.step)], EXPECTED), (d.step, commands[(d.episode, d.step)])
+    assert rcs[2] == 0 and "[teleop] teleop stream: answered " in text, text
+    print(f"[teleop stream] {len(by_expert)} of {len(decisions)} steps the person's command; "
+          f"{text.strip().splitlines()[-1]}")
