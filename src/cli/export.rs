@@ -94,7 +94,10 @@ impl Dataset {
         let usable = |q: &QueriedSample| {
             !q.observation.is_empty()
                 && !q.expert_action.is_empty()
-                && q.observation.iter().chain(&q.expert_action).all(|x| x.is_finite())
+                && q.observation
+                    .iter()
+                    .chain(&q.expert_action)
+                    .all(|x| x.is_finite())
         };
         let first = qs.iter().find(|q| usable(q))?;
         let (obs_dim, act_dim) = (first.observation.len(), first.expert_action.len());
@@ -234,7 +237,9 @@ mod tests {
             assert!(text.contains("'descr': '<f8'"));
         }
         let h = npy_header("<u4", &[7]);
-        assert!(std::str::from_utf8(&h[10..]).unwrap().contains("'shape': (7,)"));
+        assert!(std::str::from_utf8(&h[10..])
+            .unwrap()
+            .contains("'shape': (7,)"));
         let h = npy_header("<f8", &[7, 2]);
         assert!(std::str::from_utf8(&h[10..])
             .unwrap()
