@@ -241,12 +241,15 @@ class TeleopNode:
     def _declare(node, p: TeleopParams) -> TeleopParams:
         """Declares every parameter with the flag's value as default and reads it back."""
         def get(name: str, default):
-            return node.declare_parameter(name, default).value
+            try:
+                return node.declare_parameter(name, default).value
+            except Exception as err:  # rclpy's InvalidParameterTypeException and kin
+                raise MappingError(f"parameter {name}: {err}") from None
 
         axes = p.axis_action or default_axes(p.act_dim)
         return TeleopParams(
             act_dim=p.act_dim,
-            mode=str(get("mode", p.mode)),
+            mode=str(get("mode", p.mode)).replace("_", "-"),
             axis_action=[int(a) for a in get("axis_action", [int(a) for a in axes])],
             scale_action=[float(x) for x in get("scale_action", [float(x) for x in p.scale_action])],
             scale_action_turbo=[float(x) for x in get("scale_action_turbo",
