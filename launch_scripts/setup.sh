@@ -111,7 +111,11 @@ if [[ $DO_PY -eq 1 ]]; then
     fi
 
     shopt -s nullglob
-    REQS=("$ROOT"/requirements/*.txt)
+    REQS=()
+    for f in "$ROOT"/requirements/*.txt; do
+        # bench.txt: the benchmarks' peers (jax, onnxruntime), in their own venv under build/
+        [[ "$(basename "$f")" == bench.txt ]] || REQS+=("$f")
+    done
     shopt -u nullglob
     [[ ${#REQS[@]} -gt 0 ]] || die "no requirements/*.txt found"
     LOCK="$ROOT/requirements/constraints.lock"

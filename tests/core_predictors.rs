@@ -271,9 +271,9 @@ fn ensemble_sigma_grows_away_from_data() {
     assert!(one > 0.9, "one-sided coverage {one}");
 }
 
-/// The allocation-free MC-dropout hot path equals the generic training-time forward pass of
-/// the network (nalgebra products) with the same dropout masks, for several shapes and keys,
-/// and its masks keep units at the configured rate.
+/// The allocation-free MC-dropout hot path (f32) equals the generic training-time forward pass
+/// of the network (f64 nalgebra products) with the same dropout masks to f32 precision, for
+/// several shapes and keys, and its masks keep units at the configured rate.
 #[test]
 fn mc_dropout_fast_path_equals_generic_forward_with_same_masks() {
     let (x, y) = data(5, 300, 0.05, 21);
@@ -302,9 +302,10 @@ fn mc_dropout_fast_path_equals_generic_forward_with_same_masks() {
             let mut fast = vec![0.0; samples];
             p.sample_outputs(&s, key, &mut fast);
             for (k, f) in fast.iter().enumerate() {
+                // the hot path runs in f32 (fused multiply-adds), the reference in f64
                 let r = reference[(0, k)] * ys + ym;
                 assert!(
-                    (f - r).abs() <= 1e-12 * r.abs().max(1.0),
+                    (f - r).abs() <= 1e-5 * r.abs().max(ys),
                     "{hidden:?} M={samples} key={key} pass {k}: fast {f} vs generic {r}"
                 );
             }

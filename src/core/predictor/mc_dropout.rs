@@ -103,18 +103,25 @@ pub struct McDropout {
     fast: FastNet,
 }
 
-/// Samples per SIMD block of the hot path; M is padded up to a multiple of it.
+/// Samples per mask block: M is padded up to a multiple of it (the mask stream's layout).
 const LANES: usize = 8;
 /// Increment of the counter-based mask stream (SplitMix64's gamma).
 const GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
 
-/// The network in the layout of the hot path: row-major weights (`out x in`), biases, and
-/// the dropout constants. Built once in [`McDropout::new`].
+/// The network in the layout of the hot path, in f32: row-major weights (`out x in`) with the
+/// dropout scale `1 / keep` folded into every layer after a dropout layer, biases, and the
+/// mask threshold. Built once in [`McDropout::new`].
+///
+/// Arithmetic: every product-sum is a chain of fused multiply-adds in a fixed order (bias
+/// first, then inputs 0, 1, ...), each lane (pass) independent, so the result does not depend
+/// on the vector width: the AVX-512 and AVX2+FMA paths and the portable path (whose
+/// `f32::mul_add` is the correctly rounded libm `fmaf` where the CPU has no FMA) agree bit for
+/// bit, and a replay on another x86-64 machine decides as the run did.
 #[derive(Debug, Clone, PartialEq)]
 struct FastNet {
-    /// Row-major weights of every layer.
-    w: Vec<Vec<f64>>,
-    b: Vec<Vec<f64>>,
+    /// Row-major f32 weights of every layer (layers after a dropout layer scaled by 1/keep).
+    w: Vec<Vec<f32>>,
+    b: Vec<Vec<f32>>,
     widths: Vec<usize>,
     max_width: usize,
     /// M rounded up to a multiple of [`LANES`].
@@ -123,37 +130,49 @@ struct FastNet {
     thr16: u32,
     inv_keep: f64,
     dropout: bool,
+    /// Mask words per decision: one 64-bit draw per 4 (unit, pass) lanes of the hidden layers.
+    words: usize,
 }
 
 impl FastNet {
     fn new(net: &Mlp, samples: usize) -> Self {
         let widths = net.spec().widths();
+        let p = net.spec().dropout;
+        let keep = 1.0 - p;
+        let inv_keep = if p > 0.0 { 1.0 / keep } else { 1.0 };
         let w = net
             .weights()
             .iter()
-            .map(|m| {
+            .enumerate()
+            .map(|(l, m)| {
+                let f = if l > 0 { inv_keep } else { 1.0 };
                 let (r, c) = m.shape();
                 let mut v = Vec::with_capacity(r * c);
                 for o in 0..r {
                     for j in 0..c {
-                        v.push(m[(o, j)]);
+                        v.push((m[(o, j)] * f) as f32);
                     }
                 }
                 v
             })
             .collect();
-        let b = net.biases().iter().map(|v| v.as_slice().to_vec()).collect();
-        let p = net.spec().dropout;
-        let keep = 1.0 - p;
+        let b = net
+            .biases()
+            .iter()
+            .map(|v| v.iter().map(|x| *x as f32).collect())
+            .collect();
+        let padded = samples.div_ceil(LANES) * LANES;
+        let hidden: usize = widths[1..widths.len() - 1].iter().sum();
         FastNet {
             w,
             b,
             max_width: widths.iter().copied().max().unwrap_or(1),
             widths,
-            padded: samples.div_ceil(LANES) * LANES,
+            padded,
             thr16: ((keep * 65536.0).round() as u32).min(65536),
-            inv_keep: if p > 0.0 { 1.0 / keep } else { 1.0 },
+            inv_keep,
             dropout: p > 0.0,
+            words: hidden * padded / 4,
         }
     }
 
@@ -171,111 +190,390 @@ impl FastNet {
     }
 }
 
-/// `dst[s] = if kept(s) { v[s] } else { 0 }` for one unit's `padded` lanes, drawing 4 lanes per
-/// 64 random bits from counter `ctr` onwards.
+/// The 16-bit mask draws of one decision, `lanes[g]` for stream position `g` (see
+/// [`FastNet::kept`]): all words first, in one loop the compiler vectorises (AVX-512DQ has a
+/// 64-bit lane multiply), then split into lanes.
 #[inline(always)]
-fn mask_row(dst: &mut [f64], key: u64, ctr: u64, thr: u32) {
-    for (q, quad) in dst.chunks_exact_mut(4).enumerate() {
-        let w = rng::mix64(key.wrapping_add((ctr + q as u64).wrapping_mul(GAMMA)));
-        for (l, v) in quad.iter_mut().enumerate() {
-            let keep = (((w >> (16 * l)) & 0xFFFF) as u32) < thr;
-            *v = if keep { *v } else { 0.0 };
+fn draw_lanes(key: u64, words: &mut [u64], lanes: &mut [u16]) {
+    for (q, w) in words.iter_mut().enumerate() {
+        *w = rng::mix64(key.wrapping_add((q as u64).wrapping_mul(GAMMA)));
+    }
+    for (quad, w) in lanes.chunks_exact_mut(4).zip(words.iter()) {
+        quad[0] = *w as u16;
+        quad[1] = (*w >> 16) as u16;
+        quad[2] = (*w >> 32) as u16;
+        quad[3] = (*w >> 48) as u16;
+    }
+}
+
+/// One output unit of a layer on `B` passes: `bias + sum_j row[j] * a[j][..]`, a fused
+/// multiply-add chain per pass (`a` is `wi` rows of stride `mp`, starting at the block).
+#[inline(always)]
+fn unit_block<const B: usize>(row: &[f32], bias: f32, a: &[f32], mp: usize) -> [f32; B] {
+    let mut acc = [bias; B];
+    for (j, &wv) in row.iter().enumerate() {
+        let a = &a[j * mp..j * mp + B];
+        for t in 0..B {
+            acc[t] = wv.mul_add(a[t], acc[t]);
         }
+    }
+    acc
+}
+
+/// `max(v, 0)` as `maxps(v, 0)` computes it (NaN and -0 give +0), so that the portable and
+/// the SIMD paths agree bit for bit.
+#[inline(always)]
+fn relu(v: f32) -> f32 {
+    if v > 0.0 {
+        v
+    } else {
+        0.0
+    }
+}
+
+/// `dst[t] = relu(v[t])` where lane `t` is kept, else 0.
+#[inline(always)]
+fn relu_mask<const B: usize>(dst: &mut [f32], v: &[f32; B], lanes: &[u16], thr: u32) {
+    for t in 0..B {
+        let r = relu(v[t]);
+        dst[t] = if (lanes[t] as u32) < thr { r } else { 0.0 };
     }
 }
 
 /// The M outputs (standardised units) into `out` (length `padded`); `buf` holds
-/// `2 * max_width * padded` values. No allocation.
+/// `2 * max_width * padded` values, `words` / `lanes` the mask stream. No allocation.
 #[inline(always)]
-fn fast_forward(f: &FastNet, xs: &[f64], key: u64, out: &mut [f64], buf: &mut [f64]) {
+fn fast_forward(
+    f: &FastNet,
+    xs: &[f32],
+    key: u64,
+    out: &mut [f32],
+    buf: &mut [f32],
+    words: &mut [u64],
+    lanes: &mut [u16],
+) {
     let mp = f.padded;
     let widths = &f.widths;
     let last = f.w.len() - 1;
+    let thr = if f.dropout { f.thr16 } else { u32::MAX };
+    if f.dropout {
+        draw_lanes(key, &mut words[..f.words], &mut lanes[..4 * f.words]);
+    } else {
+        lanes[..4 * f.words].iter_mut().for_each(|l| *l = 0);
+    }
     let (cur0, nxt0) = buf.split_at_mut(f.max_width * mp);
     let (mut cur, mut nxt) = (cur0, nxt0);
-    // layer 0 is shared by all passes: relu(W0 x + b0) / keep, broadcast, then masked
+    // layer 0 is shared by all passes: relu(W0 x + b0), broadcast, then masked
     let w1 = widths[1];
     let w0 = &f.w[0];
-    let mut ctr = 0u64;
     for o in 0..w1 {
         let row = &w0[o * widths[0]..(o + 1) * widths[0]];
         let mut z = f.b[0][o];
         for (wv, xv) in row.iter().zip(xs) {
-            z += wv * xv;
+            z = wv.mul_add(*xv, z);
         }
-        let v = if last == 0 {
-            z
-        } else {
-            z.max(0.0) * f.inv_keep
-        };
         let dst = &mut cur[o * mp..(o + 1) * mp];
-        dst.iter_mut().for_each(|d| *d = v);
-        if last > 0 && f.dropout {
-            mask_row(dst, key, ctr, f.thr16);
+        if last == 0 {
+            dst.iter_mut().for_each(|d| *d = z);
+        } else {
+            let r = relu(z);
+            let ln = &lanes[o * mp..(o + 1) * mp];
+            for (d, l) in dst.iter_mut().zip(ln) {
+                *d = if (*l as u32) < thr { r } else { 0.0 };
+            }
         }
-        ctr += (mp / 4) as u64;
     }
+    let mut unit = w1; // stream offset (in units) of the next hidden layer's masks
     for l in 1..=last {
         let (wi, wo) = (widths[l], widths[l + 1]);
         let w = &f.w[l];
         let b = &f.b[l];
         for o in 0..wo {
             let row = &w[o * wi..(o + 1) * wi];
-            for blk in 0..mp / LANES {
-                let mut acc = [b[o]; LANES];
-                for (j, &wv) in row.iter().enumerate() {
-                    let a = &cur[j * mp + blk * LANES..j * mp + (blk + 1) * LANES];
-                    for (ac, av) in acc.iter_mut().zip(a) {
-                        *ac += wv * av;
+            let mut s0 = 0;
+            while s0 < mp {
+                let dst = &mut nxt[o * mp + s0..];
+                let ln = if l < last {
+                    &lanes[(unit + o) * mp + s0..]
+                } else {
+                    &[]
+                };
+                if mp - s0 >= 16 {
+                    let v = unit_block::<16>(row, b[o], &cur[s0..], mp);
+                    if l < last {
+                        relu_mask(dst, &v, ln, thr);
+                    } else {
+                        dst[..16].copy_from_slice(&v);
                     }
+                    s0 += 16;
+                } else {
+                    let v = unit_block::<LANES>(row, b[o], &cur[s0..], mp);
+                    if l < last {
+                        relu_mask(dst, &v, ln, thr);
+                    } else {
+                        dst[..LANES].copy_from_slice(&v);
+                    }
+                    s0 += LANES;
                 }
-                nxt[o * mp + blk * LANES..o * mp + (blk + 1) * LANES].copy_from_slice(&acc);
             }
-            if l < last {
-                let dst = &mut nxt[o * mp..(o + 1) * mp];
-                for v in dst.iter_mut() {
-                    *v = v.max(0.0) * f.inv_keep;
-                }
-                if f.dropout {
-                    mask_row(dst, key, ctr, f.thr16);
-                }
-                ctr += (mp / 4) as u64;
-            }
+        }
+        if l < last {
+            unit += wo;
         }
         std::mem::swap(&mut cur, &mut nxt);
     }
     out[..mp].copy_from_slice(&cur[..mp]);
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-// SAFETY: only called after `is_x86_feature_detected!("avx2")`; AVX2 without FMA rounds every
-// operation exactly as SSE2 does, so both paths give bit-identical results.
-unsafe fn fast_forward_avx2(f: &FastNet, xs: &[f64], key: u64, out: &mut [f64], buf: &mut [f64]) {
-    fast_forward(f, xs, key, out, buf)
+/// Which instruction set runs the hot path. All give bit-identical results (see [`FastNet`]).
+#[doc(hidden)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernel {
+    /// The best the CPU has (AVX-512, else AVX2 + FMA, else portable).
+    Auto,
+    Portable,
+    Avx2Fma,
+    Avx512,
 }
 
-fn run_fast(f: &FastNet, xs: &[f64], key: u64, out: &mut [f64], buf: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            unsafe { fast_forward_avx2(f, xs, key, out, buf) };
-            return;
+impl Kernel {
+    /// Whether this CPU can run the kernel.
+    pub fn available(self) -> bool {
+        match self {
+            Kernel::Auto | Kernel::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2Fma => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => {
+                std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx512dq")
+                    && std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
         }
     }
-    fast_forward(f, xs, key, out, buf)
+
+    fn resolve(self) -> Kernel {
+        match self {
+            Kernel::Auto if Kernel::Avx512.available() => Kernel::Avx512,
+            Kernel::Auto if Kernel::Avx2Fma.available() => Kernel::Avx2Fma,
+            Kernel::Auto => Kernel::Portable,
+            k if k.available() => k,
+            _ => Kernel::Portable,
+        }
+    }
+}
+
+/// The AVX2 + FMA hot path with explicit intrinsics: 8 passes per register, four registers per
+/// output unit (32 passes) sharing one broadcast weight, masks as compare results ANDed in.
+/// Same operations in the same order as [`fast_forward`] (fused multiply-add chains from the
+/// bias, `maxps(v, 0)`, dropped lanes +0), so the same bits.
+#[cfg(target_arch = "x86_64")]
+mod simd {
+    use super::{draw_lanes, relu, FastNet};
+    use std::arch::x86_64::*;
+
+    /// Kept-lane mask of the 8 draws at `l`: all ones iff draw < thr.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn keep_mask(l: *const u16, thr: __m256i) -> __m256 {
+        let d = _mm256_cvtepu16_epi32(_mm_loadu_si128(l as *const __m128i));
+        _mm256_castsi256_ps(_mm256_cmpgt_epi32(thr, d))
+    }
+
+    /// Stores an output block: relu and mask for a hidden layer, as is for the output layer.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn finish(dst: *mut f32, acc: __m256, hidden: bool, l: *const u16, thr: __m256i) {
+        if hidden {
+            let r = _mm256_max_ps(acc, _mm256_setzero_ps());
+            _mm256_storeu_ps(dst, _mm256_and_ps(r, keep_mask(l, thr)));
+        } else {
+            _mm256_storeu_ps(dst, acc);
+        }
+    }
+
+    /// # Safety
+    /// The CPU has AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(super) unsafe fn forward(
+        f: &FastNet,
+        xs: &[f32],
+        key: u64,
+        out: &mut [f32],
+        buf: &mut [f32],
+        words: &mut [u64],
+        lanes: &mut [u16],
+    ) {
+        let mp = f.padded;
+        let nb = mp / 8;
+        let widths = &f.widths;
+        let last = f.w.len() - 1;
+        // the bounds every pointer below stays within
+        assert!(mp % 8 == 0 && xs.len() >= widths[0] && out.len() >= mp);
+        assert!(buf.len() >= 2 * f.max_width * mp && words.len() >= f.words);
+        assert!(lanes.len() >= 4 * f.words);
+        if f.dropout {
+            draw_lanes(key, &mut words[..f.words], &mut lanes[..4 * f.words]);
+        } else {
+            lanes[..4 * f.words].iter_mut().for_each(|l| *l = 0);
+        }
+        let thr = if f.dropout { f.thr16 } else { i32::MAX as u32 };
+        let thrv = _mm256_set1_epi32(thr as i32);
+        let lp = lanes.as_ptr();
+        let (cur0, nxt0) = buf.split_at_mut(f.max_width * mp);
+        let (mut cur, mut nxt) = (cur0, nxt0);
+        let w1 = widths[1];
+        let w0 = &f.w[0];
+        for o in 0..w1 {
+            let row = &w0[o * widths[0]..(o + 1) * widths[0]];
+            let mut z = f.b[0][o];
+            for (wv, xv) in row.iter().zip(xs) {
+                z = wv.mul_add(*xv, z);
+            }
+            let dst = cur[o * mp..(o + 1) * mp].as_mut_ptr();
+            if last == 0 {
+                for c in 0..nb {
+                    _mm256_storeu_ps(dst.add(8 * c), _mm256_set1_ps(z));
+                }
+            } else {
+                let r = _mm256_set1_ps(relu(z));
+                for c in 0..nb {
+                    let m = keep_mask(lp.add(o * mp + 8 * c), thrv);
+                    _mm256_storeu_ps(dst.add(8 * c), _mm256_and_ps(r, m));
+                }
+            }
+        }
+        let mut unit = w1;
+        for l in 1..=last {
+            let (wi, wo) = (widths[l], widths[l + 1]);
+            let hidden = l < last;
+            let w = &f.w[l];
+            let b = &f.b[l];
+            let a = cur.as_ptr();
+            for o in 0..wo {
+                let row = &w[o * wi..(o + 1) * wi];
+                let dst = nxt[o * mp..(o + 1) * mp].as_mut_ptr();
+                // hidden-layer lanes of this unit; unused (never read) for the output layer
+                let ln = if hidden { lp.add((unit + o) * mp) } else { lp };
+                let bias = _mm256_set1_ps(b[o]);
+                let mut c = 0;
+                while c + 4 <= nb {
+                    let (mut a0, mut a1, mut a2, mut a3) = (bias, bias, bias, bias);
+                    for (j, &wv) in row.iter().enumerate() {
+                        let wv = _mm256_set1_ps(wv);
+                        let p = a.add(j * mp + 8 * c);
+                        a0 = _mm256_fmadd_ps(wv, _mm256_loadu_ps(p), a0);
+                        a1 = _mm256_fmadd_ps(wv, _mm256_loadu_ps(p.add(8)), a1);
+                        a2 = _mm256_fmadd_ps(wv, _mm256_loadu_ps(p.add(16)), a2);
+                        a3 = _mm256_fmadd_ps(wv, _mm256_loadu_ps(p.add(24)), a3);
+                    }
+                    finish(dst.add(8 * c), a0, hidden, ln.add(8 * c), thrv);
+                    finish(dst.add(8 * c + 8), a1, hidden, ln.add(8 * c + 8), thrv);
+                    finish(dst.add(8 * c + 16), a2, hidden, ln.add(8 * c + 16), thrv);
+                    finish(dst.add(8 * c + 24), a3, hidden, ln.add(8 * c + 24), thrv);
+                    c += 4;
+                }
+                while c < nb {
+                    let mut acc = bias;
+                    for (j, &wv) in row.iter().enumerate() {
+                        let p = a.add(j * mp + 8 * c);
+                        acc = _mm256_fmadd_ps(_mm256_set1_ps(wv), _mm256_loadu_ps(p), acc);
+                    }
+                    finish(dst.add(8 * c), acc, hidden, ln.add(8 * c), thrv);
+                    c += 1;
+                }
+            }
+            if hidden {
+                unit += wo;
+            }
+            std::mem::swap(&mut cur, &mut nxt);
+        }
+        out[..mp].copy_from_slice(&cur[..mp]);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+// SAFETY (for callers): only called after `Kernel::Avx2Fma.available()`.
+unsafe fn fast_forward_avx2(
+    f: &FastNet,
+    xs: &[f32],
+    key: u64,
+    out: &mut [f32],
+    buf: &mut [f32],
+    words: &mut [u64],
+    lanes: &mut [u16],
+) {
+    simd::forward(f, xs, key, out, buf, words, lanes)
+}
+
+/// The same code with AVX-512 enabled: the mask words' 64-bit multiplies vectorise
+/// (`vpmullq`); the products stay 8-wide (as bit-identical as the AVX2 path).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx2,fma")]
+// SAFETY (for callers): only called after `Kernel::Avx512.available()`.
+unsafe fn fast_forward_avx512(
+    f: &FastNet,
+    xs: &[f32],
+    key: u64,
+    out: &mut [f32],
+    buf: &mut [f32],
+    words: &mut [u64],
+    lanes: &mut [u16],
+) {
+    simd::forward(f, xs, key, out, buf, words, lanes)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_fast(
+    kernel: Kernel,
+    f: &FastNet,
+    xs: &[f32],
+    key: u64,
+    out: &mut [f32],
+    buf: &mut [f32],
+    words: &mut [u64],
+    lanes: &mut [u16],
+) {
+    match kernel.resolve() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `resolve` returns Avx512 only where the CPU has those features.
+        Kernel::Avx512 => unsafe { fast_forward_avx512(f, xs, key, out, buf, words, lanes) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `resolve` returns Avx2Fma only where the CPU has AVX2 and FMA.
+        Kernel::Avx2Fma => unsafe { fast_forward_avx2(f, xs, key, out, buf, words, lanes) },
+        _ => fast_forward(f, xs, key, out, buf, words, lanes),
+    }
 }
 
 /// Per-thread buffers of the hot path: grown on the first decision, reused after.
 struct Scratch {
-    work: Vec<f64>,
-    out: Vec<f64>,
+    work: Vec<f32>,
+    out: Vec<f32>,
     xs: Vec<f64>,
+    xs32: Vec<f32>,
+    words: Vec<u64>,
+    lanes: Vec<u16>,
 }
 
 thread_local! {
-    static SCRATCH: RefCell<Scratch> = const { RefCell::new(Scratch { work: Vec::new(), out: Vec::new(), xs: Vec::new() }) };
+    static SCRATCH: RefCell<Scratch> = const {
+        RefCell::new(Scratch {
+            work: Vec::new(),
+            out: Vec::new(),
+            xs: Vec::new(),
+            xs32: Vec::new(),
+            words: Vec::new(),
+            lanes: Vec::new(),
+        })
+    };
 }
 
 impl McDropout {
@@ -378,43 +676,60 @@ impl McDropout {
     /// The M stochastic outputs for `state` under `key` into `out` (length M), data units.
     /// Exposed for tests and benchmarks; [`ErrorPredictor::predict`] summarises them.
     pub fn sample_outputs(&self, state: &[f64], key: u64, out: &mut [f64]) {
+        self.sample_outputs_with(Kernel::Auto, state, key, out)
+    }
+
+    /// [`McDropout::sample_outputs`] on a given kernel (tests: every kernel gives the same
+    /// bits).
+    #[doc(hidden)]
+    pub fn sample_outputs_with(&self, kernel: Kernel, state: &[f64], key: u64, out: &mut [f64]) {
         if state.len() != self.input_dim() || out.len() < self.samples {
             out.iter_mut().for_each(|o| *o = f64::NAN);
             return;
         }
         SCRATCH.with(|cell| {
             let mut guard = cell.borrow_mut();
-            let Scratch { work, out: o, xs } = &mut *guard;
-            self.sample_std(state, key, work, o, xs);
+            self.sample_std(kernel, state, key, &mut guard);
             let (ym, ys) = (self.net.y_norm().mean[0], self.net.y_norm().scale[0]);
-            for (d, v) in out[..self.samples].iter_mut().zip(o.iter()) {
-                *d = v * ys + ym;
+            for (d, v) in out[..self.samples].iter_mut().zip(guard.out.iter()) {
+                *d = f64::from(*v) * ys + ym;
             }
         })
     }
 
-    /// The M outputs in standardised units into `o[..M]`.
-    fn sample_std(
-        &self,
-        state: &[f64],
-        key: u64,
-        work: &mut Vec<f64>,
-        o: &mut Vec<f64>,
-        xs: &mut Vec<f64>,
-    ) {
+    /// The M outputs in standardised units into `sc.out[..M]`.
+    fn sample_std(&self, kernel: Kernel, state: &[f64], key: u64, sc: &mut Scratch) {
         let f = &self.fast;
         let need = 2 * f.max_width * f.padded;
-        if work.len() < need {
-            work.resize(need, 0.0);
+        if sc.work.len() < need {
+            sc.work.resize(need, 0.0);
         }
-        if o.len() < f.padded {
-            o.resize(f.padded, 0.0);
+        if sc.out.len() < f.padded {
+            sc.out.resize(f.padded, 0.0);
         }
-        if xs.len() < state.len() {
-            xs.resize(state.len(), 0.0);
+        if sc.words.len() < f.words {
+            sc.words.resize(f.words, 0);
+            sc.lanes.resize(4 * f.words, 0);
         }
-        self.net.x_norm().apply(state, &mut xs[..state.len()]);
-        run_fast(f, &xs[..state.len()], key, o, work);
+        let d = state.len();
+        if sc.xs.len() < d {
+            sc.xs.resize(d, 0.0);
+            sc.xs32.resize(d, 0.0);
+        }
+        self.net.x_norm().apply(state, &mut sc.xs[..d]);
+        for (s, v) in sc.xs32.iter_mut().zip(&sc.xs[..d]) {
+            *s = *v as f32;
+        }
+        run_fast(
+            kernel,
+            f,
+            &sc.xs32[..d],
+            key,
+            &mut sc.out,
+            &mut sc.work,
+            &mut sc.words,
+            &mut sc.lanes,
+        );
     }
 }
 
@@ -429,12 +744,15 @@ impl ErrorPredictor for McDropout {
         }
         SCRATCH.with(|cell| {
             let mut guard = cell.borrow_mut();
-            let Scratch { work, out, xs } = &mut *guard;
-            self.sample_std(state, key, work, out, xs);
+            self.sample_std(Kernel::Auto, state, key, &mut guard);
             let m = self.samples;
-            let o = &out[..m];
-            let mean = o.iter().sum::<f64>() / m as f64;
-            let var = o.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (m - 1) as f64;
+            let o = &guard.out[..m];
+            let mean = o.iter().map(|v| f64::from(*v)).sum::<f64>() / m as f64;
+            let var = o
+                .iter()
+                .map(|v| (f64::from(*v) - mean) * (f64::from(*v) - mean))
+                .sum::<f64>()
+                / (m - 1) as f64;
             let (ym, ys) = (self.net.y_norm().mean[0], self.net.y_norm().scale[0]);
             ErrorEstimate {
                 mu: mean * ys + ym,

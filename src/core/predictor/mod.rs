@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 
 pub use ensemble::{Ensemble, EnsembleConfig};
 pub use gp::{ExactGp, GpConfig, InducingInit, RbfHyper, SparseGp};
-pub use mc_dropout::{Calibration, McDropout, McDropoutConfig};
+pub use mc_dropout::{Calibration, Kernel as McKernel, McDropout, McDropoutConfig};
 
 use super::nn::NnError;
 use super::rng;
