@@ -8,8 +8,9 @@
 //! Also writes the benchmark data (`train.csv`, `test.csv`) that the Python peers read, so both
 //! sides fit the same samples.
 //!
-//! Environment: `CORE_PEERS_DIR` (default `target/core-peers`), `GP_EXACT_SIZES` (default
-//! `1000,2000`), `GP_SPARSE_SIZES` (default `1000,5000,25000`), `GP_RESTARTS` (default 1).
+//! Environment: `CORE_PEERS_DIR` (default `target/core-peers`), `GP_THREADS` (threads of
+//! the blocked Cholesky and inverse, default 1), `GP_EXACT_SIZES` (default `1000,2000`),
+//! `GP_SPARSE_SIZES` (default `1000,5000,25000`), `GP_RESTARTS` (default 1).
 //! Prints one JSON object per line.
 
 #[path = "peers/reacher_task.rs"]
@@ -141,6 +142,13 @@ fn main() -> std::io::Result<()> {
         std::env::var("CORE_PEERS_DIR").unwrap_or_else(|_| "target/core-peers".into()),
     );
     std::fs::create_dir_all(&dir)?;
+    // GP_THREADS: threads of the blocked Cholesky and inverse (default 1, the arbiter's)
+    let threads: usize = std::env::var("GP_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
+    bagger::core::linalg::set_threads(threads);
+    eprintln!("GP linalg threads: {threads}");
     let exact = sizes("GP_EXACT_SIZES", "1000,2000");
     let sparse = sizes("GP_SPARSE_SIZES", "1000,5000,25000");
     let restarts: usize = std::env::var("GP_RESTARTS")

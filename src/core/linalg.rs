@@ -4,10 +4,65 @@
 //! (nalgebra's `gemm`, which runs matrixmultiply's packed kernels), so the cost per flop is
 //! that of a good gemm rather than of a scalar loop.
 
-use nalgebra::DMatrix;
+//!
+//! The O(n^3) parts run on up to [`threads`] threads (default 1; [`set_threads`]): the
+//! Cholesky's trailing update by block columns, the triangular inverse by block columns, the
+//! inverse's product by block rows. Every block is computed by the same calls whatever the
+//! thread count, so the results are bit-identical for any number of threads.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use nalgebra::{DMatrix, DMatrixViewMut};
 
 /// Panel width of the blocked algorithms.
 const NB: usize = 64;
+
+/// Below this many rows a parallel step is not worth its thread start.
+const PAR_MIN: usize = 256;
+
+static THREADS: AtomicUsize = AtomicUsize::new(1);
+
+/// The number of threads the blocked algorithms use (at least 1).
+pub fn threads() -> usize {
+    THREADS.load(Ordering::Relaxed).max(1)
+}
+
+/// Sets the number of threads of the blocked algorithms, process-wide (0 counts as 1). The
+/// arbiter keeps the default, 1: its retrain must not take the core its decisions run on.
+pub fn set_threads(n: usize) {
+    THREADS.store(n.max(1), Ordering::Relaxed);
+}
+
+/// `f` on every item, on up to `threads()` threads (the next free thread takes the next item);
+/// the results in item order.
+fn par_map<T: Send, R: Send>(items: Vec<T>, big: bool, f: impl Fn(T) -> R + Sync) -> Vec<R> {
+    let t = if big { threads().min(items.len()) } else { 1 };
+    if t <= 1 {
+        return items.into_iter().map(f).collect();
+    }
+    let n = items.len();
+    let queue = Mutex::new(items.into_iter().enumerate());
+    let out: Vec<Mutex<Option<R>>> = (0..n).map(|_| Mutex::new(None)).collect();
+    std::thread::scope(|s| {
+        for _ in 0..t {
+            s.spawn(|| loop {
+                let next = match queue.lock() {
+                    Ok(mut q) => q.next(),
+                    Err(_) => None,
+                };
+                let Some((i, item)) = next else { break };
+                let r = f(item);
+                if let Ok(mut slot) = out[i].lock() {
+                    *slot = Some(r);
+                }
+            });
+        }
+    });
+    out.into_iter()
+        .filter_map(|m| m.into_inner().ok().flatten())
+        .collect()
+}
 
 /// In place: the lower Cholesky factor L of the symmetric positive-definite `a` (only its lower
 /// triangle is read); the strict upper triangle is zeroed. `false` if `a` is not (numerically)
@@ -50,19 +105,23 @@ pub fn cholesky_in_place(a: &mut DMatrix<f64>) -> bool {
             }
         }
         // 2. (the panel below the block was solved in step 1.) 3. trailing update, lower part
-        // only, one block column at a time: A22 -= L21 L21^T
+        // only, one block column at a time (in parallel): A22 -= L21 L21^T
         let r0 = k + kb;
         if r0 < n {
             let l21 = a.view((r0, k), (n - r0, kb)).clone_owned();
-            let mut c0 = r0;
-            while c0 < n {
-                let cb = NB.min(n - c0);
+            let cols: Vec<(usize, &mut [f64])> = a.as_mut_slice()[r0 * n..]
+                .chunks_mut(NB * n)
+                .enumerate()
+                .map(|(b, c)| (r0 + b * NB, c))
+                .collect();
+            par_map(cols, n - r0 >= PAR_MIN, |(c0, c)| {
+                let cb = c.len() / n;
                 let lhs = l21.rows(c0 - r0, n - c0);
                 let rhs_t = l21.rows(c0 - r0, cb).transpose();
-                a.view_mut((c0, c0), (n - c0, cb))
+                DMatrixViewMut::from_slice(c, n, cb)
+                    .view_mut((c0, 0), (n - c0, cb))
                     .gemm(-1.0, &lhs, &rhs_t, 1.0);
-                c0 += cb;
-            }
+            });
         }
         k += kb;
     }
@@ -151,18 +210,25 @@ pub fn chol_solve(l: &DMatrix<f64>, v: &[f64]) -> Vec<f64> {
 pub fn lower_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
     let n = l.nrows();
     let mut inv = DMatrix::zeros(n, n);
-    let mut j0 = 0;
-    while j0 < n {
-        let jb = NB.min(n - j0);
-        // columns j0..j0+jb of L^-1 are zero above row j0 and solve L[j0.., j0..] Y = E
+    // block column j0 of L^-1 is zero above row j0 and solves L[j0.., j0..] Y = E: the blocks
+    // are independent (in parallel)
+    let cols: Vec<(usize, &mut [f64])> = inv
+        .as_mut_slice()
+        .chunks_mut(NB * n)
+        .enumerate()
+        .map(|(b, c)| (b * NB, c))
+        .collect();
+    par_map(cols, n >= PAR_MIN, |(j0, c)| {
+        let jb = c.len() / n;
         let mut e = DMatrix::zeros(n - j0, jb);
-        for c in 0..jb {
-            e[(c, c)] = 1.0;
+        for i in 0..jb {
+            e[(i, i)] = 1.0;
         }
         solve_lower_in_place(l, j0, &mut e);
-        inv.view_mut((j0, j0), (n - j0, jb)).copy_from(&e);
-        j0 += jb;
-    }
+        for i in 0..jb {
+            c[i * n + j0..(i + 1) * n].copy_from_slice(e.column(i).as_slice());
+        }
+    });
     inv
 }
 
@@ -171,20 +237,24 @@ pub fn lower_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
 pub fn inverse_lower_from_factor(l: &DMatrix<f64>) -> DMatrix<f64> {
     let n = l.nrows();
     let li = lower_inverse(l);
-    let mut k = DMatrix::zeros(n, n);
-    let mut i0 = 0;
-    while i0 < n {
+    // K^-1[i0 block, 0..i0+ib] = Li[i0.., i0 block]^T Li[i0.., 0..i0+ib], block rows in parallel
+    let rows: Vec<usize> = (0..n).step_by(NB).collect();
+    let blocks = par_map(rows, n >= PAR_MIN, |i0| {
         let ib = NB.min(n - i0);
-        // K^-1[i0 block, 0..i0+ib] = Li[i0.., i0 block]^T Li[i0.., 0..i0+ib]
         let lhs = li.view((i0, i0), (n - i0, ib)).transpose();
         let rhs = li.view((i0, 0), (n - i0, i0 + ib));
-        k.view_mut((i0, 0), (ib, i0 + ib))
-            .gemm(1.0, &lhs, &rhs, 0.0);
-        i0 += ib;
-    }
-    for j in 1..n {
-        for i in 0..j {
-            k[(i, j)] = 0.0;
+        let mut blk = DMatrix::zeros(ib, i0 + ib);
+        blk.gemm(1.0, &lhs, &rhs, 0.0);
+        (i0, blk)
+    });
+    let mut k = DMatrix::zeros(n, n);
+    for (i0, blk) in blocks {
+        let ib = blk.nrows();
+        for j in 0..i0 + ib {
+            // lower triangle only: rows max(i0, j).. of column j
+            for i in i0.max(j)..i0 + ib {
+                k[(i, j)] = blk[(i - i0, j)];
+            }
         }
     }
     k
@@ -265,6 +335,46 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// The parallel blocks give the same bits as one thread (sizes past the parallel threshold,
+    /// with a short last block), and still match nalgebra's dense factor and inverse.
+    #[test]
+    fn threaded_factor_and_inverse_are_bit_identical_to_serial() {
+        for n in [300usize, 517] {
+            let a = spd(n, 3 + n as u64);
+            let run = |t: usize| {
+                set_threads(t);
+                let mut l = a.clone();
+                assert!(cholesky_in_place(&mut l));
+                let k = inverse_lower_from_factor(&l);
+                set_threads(1);
+                (l, k)
+            };
+            let (l1, k1) = run(1);
+            let (l2, k2) = run(2);
+            let (l3, k3) = run(3);
+            let bits = |m: &DMatrix<f64>| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&l1), bits(&l2), "n={n}: factor, 2 threads");
+            assert_eq!(bits(&l1), bits(&l3), "n={n}: factor, 3 threads");
+            assert_eq!(bits(&k1), bits(&k2), "n={n}: inverse, 2 threads");
+            assert_eq!(bits(&k1), bits(&k3), "n={n}: inverse, 3 threads");
+            // and they are a factor and an inverse (products: nalgebra's dense Cholesky and
+            // inverse are slow unoptimised at these sizes)
+            assert!(
+                (&l2 * l2.transpose() - &a).amax() < 1e-10,
+                "n={n}: L L^T - A"
+            );
+            let mut full = k2.clone();
+            for j in 1..n {
+                for i in 0..j {
+                    full[(i, j)] = full[(j, i)];
+                }
+            }
+            let eye = &full * &a;
+            let err = (eye - DMatrix::<f64>::identity(n, n)).amax();
+            assert!(err < 1e-8, "n={n}: K^-1 K - I = {err}");
         }
     }
 
