@@ -212,9 +212,8 @@ fn draw_lanes(key: u64, words: &mut [u64], lanes: &mut [u16]) {
 fn unit_block<const B: usize>(row: &[f32], bias: f32, a: &[f32], mp: usize) -> [f32; B] {
     let mut acc = [bias; B];
     for (j, &wv) in row.iter().enumerate() {
-        let a = &a[j * mp..j * mp + B];
-        for t in 0..B {
-            acc[t] = wv.mul_add(a[t], acc[t]);
+        for (ac, av) in acc.iter_mut().zip(&a[j * mp..j * mp + B]) {
+            *ac = wv.mul_add(*av, *ac);
         }
     }
     acc
@@ -234,9 +233,9 @@ fn relu(v: f32) -> f32 {
 /// `dst[t] = relu(v[t])` where lane `t` is kept, else 0.
 #[inline(always)]
 fn relu_mask<const B: usize>(dst: &mut [f32], v: &[f32; B], lanes: &[u16], thr: u32) {
-    for t in 0..B {
-        let r = relu(v[t]);
-        dst[t] = if (lanes[t] as u32) < thr { r } else { 0.0 };
+    for ((d, vt), l) in dst[..B].iter_mut().zip(v).zip(&lanes[..B]) {
+        let r = relu(*vt);
+        *d = if (*l as u32) < thr { r } else { 0.0 };
     }
 }
 
@@ -416,7 +415,7 @@ mod simd {
         let widths = &f.widths;
         let last = f.w.len() - 1;
         // the bounds every pointer below stays within
-        assert!(mp % 8 == 0 && xs.len() >= widths[0] && out.len() >= mp);
+        assert!(mp.is_multiple_of(8) && xs.len() >= widths[0] && out.len() >= mp);
         assert!(buf.len() >= 2 * f.max_width * mp && words.len() >= f.words);
         assert!(lanes.len() >= 4 * f.words);
         if f.dropout {
