@@ -6,7 +6,8 @@
 #
 # Usage: benches/gp_peers.sh [python]    (default .venv/bin/python, which has scikit-learn)
 # Environment: GP_SIZES (bagger, default "500 1000 2000"), SKLEARN_SIZES (default "500 1000"),
-#   THREADS (bagger thread counts, default "1 2"), OUT (default target/gp-peers).
+#   THREADS (bagger thread counts, default "1 2"), SKLEARN_THREADS (OpenBLAS threads of the
+#   scikit-learn peer, default: OpenBLAS's own choice), OUT (default target/gp-peers).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${1:-.venv/bin/python}
@@ -24,8 +25,11 @@ for t in ${THREADS:-1 2}; do
     echo "   load: $(uptime)" >&2
 done
 echo "== scikit-learn ==" >&2
+if [[ -n "${SKLEARN_THREADS:-}" ]]; then
+    export OPENBLAS_NUM_THREADS=$SKLEARN_THREADS OMP_NUM_THREADS=$SKLEARN_THREADS
+fi
 # shellcheck disable=SC2086
-"$PY" benches/peers/sklearn_gp_peer.py ${SKLEARN_SIZES:-500 1000} | tee "$D/sklearn.jsonl" >&2
+"$PY" -u benches/peers/sklearn_gp_peer.py ${SKLEARN_SIZES:-500 1000} | tee "$D/sklearn.jsonl" >&2
 echo "== load: $(uptime) ==" >&2
 "$PY" - "$D" <<'PY'
 import glob, json, os, sys
