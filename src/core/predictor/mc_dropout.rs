@@ -513,8 +513,9 @@ unsafe fn fast_forward_avx2(
     simd::forward(f, xs, key, out, buf, words, lanes)
 }
 
-/// The same code with AVX-512 enabled: the mask words' 64-bit multiplies vectorise
-/// (`vpmullq`); the products stay 8-wide (as bit-identical as the AVX2 path).
+/// The same code with AVX-512 enabled, meant to let the mask words' 64-bit multiplies use
+/// `vpmullq`. As compiled now `simd::forward` is not inlined here (perf shows the call), so
+/// this path runs the AVX2 body: same bits, same speed; inlining it is the next step.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512dq,avx2,fma")]
 // SAFETY (for callers): only called after `Kernel::Avx512.available()`.
