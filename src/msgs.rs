@@ -127,6 +127,9 @@ mod bounded {
     }
 }
 
+mod standard;
+pub use standard::{Bool, Float64, TriggerRequest, TriggerResponse, Twist, TwistStamped, Vector3};
+
 /// A ROS 2 message type: its name, its `.msg` definition and its fields.
 pub trait RosMessage: Serialize + DeserializeOwned + Default + Clone + Send + 'static {
     /// Interface package, e.g. `bagger_msgs`.
@@ -212,6 +215,8 @@ pub fn dependency_definition(name: &str) -> Option<&'static str> {
         "std_msgs/MultiArrayDimension" => Some(MULTI_ARRAY_DIMENSION_DEF),
         "diagnostic_msgs/DiagnosticStatus" => Some(DIAGNOSTIC_STATUS_DEF),
         "diagnostic_msgs/KeyValue" => Some(KEY_VALUE_DEF),
+        "geometry_msgs/Vector3" => Some(standard::VECTOR3_DEF),
+        "geometry_msgs/Twist" => Some(standard::TWIST_DEF),
         _ => None,
     }
 }
@@ -752,6 +757,10 @@ mod tests {
         check::<Float64MultiArray>();
         check::<JointState>();
         check::<DiagnosticArray>();
+        check::<Bool>();
+        check::<Float64>();
+        check::<Twist>();
+        check::<TwistStamped>();
     }
 
     #[test]

@@ -16,6 +16,9 @@ use super::arbiter_params::{check_runtime, param_specs, Settings};
 use super::args::{NodeIdentity, Remap, RosArgs};
 use super::params::ParamSet;
 use super::recorder::RecorderTopics;
+use super::standard_dds::{StdEvent, StdPublisher, StdSide};
+use super::standard_io::{Io, StandardConfig, Tick};
+use super::standard_node::StandardFront;
 use super::{init_logging, open_node, publisher, qos, subscription, RosError, Spinner};
 use crate::core::model::Model;
 use crate::msgs::{
@@ -52,6 +55,8 @@ struct Pubs {
     status: Publisher<ArbiterStatus>,
     policy: Publisher<PolicyUpdate>,
     diagnostics: Publisher<DiagnosticArray>,
+    /// io standard: the command goes out here instead (Float64MultiArray / Twist).
+    std_command: Option<StdPublisher>,
 }
 
 impl DdsOutputs {
@@ -71,7 +76,9 @@ impl DdsOutputs {
 
 impl Outputs for DdsOutputs {
     fn command(&mut self, c: Command) {
-        if let Err(e) = self.pubs.command.publish(c) {
+        if let Some(p) = &self.pubs.std_command {
+            p.publish(&c.data);
+        } else if let Err(e) = self.pubs.command.publish(c) {
             log::error!("publishing a command: {e:?}");
         }
     }
@@ -122,6 +129,8 @@ struct DdsSide {
     novice: Subscription<Command>,
     expert: Subscription<Command>,
     episode: Subscription<EpisodeEvent>,
+    /// io standard: its subscriptions and services.
+    std: Option<StdSide>,
 }
 
 /// The resolved names of the node's topics.
@@ -139,6 +148,7 @@ impl DdsSide {
         id: &NodeIdentity,
         remaps: &[Remap],
         options: NodeOptions,
+        standard: Option<(&StandardConfig, &str)>,
     ) -> Result<(DdsSide, Pubs, TopicNames), RosError> {
         let (ctx, mut node) = open_node(id, options)?;
         let n = &mut node;
@@ -190,6 +200,13 @@ impl DdsSide {
             "/diagnostics",
             qos::reliable(qos::DIAGNOSTICS_DEPTH),
         )?;
+        let (std, std_command) = match standard {
+            Some((cfg, frame)) => {
+                let (side, p) = StdSide::open(&mut node, id, remaps, cfg, frame)?;
+                (Some(side), Some(p))
+            }
+            None => (None, None),
+        };
         let spinner = Spinner::start(&mut node)?;
         let side = DdsSide {
             ctx,
@@ -199,6 +216,7 @@ impl DdsSide {
             novice,
             expert,
             episode,
+            std,
         };
         let pubs = Pubs {
             command,
@@ -206,6 +224,7 @@ impl DdsSide {
             status,
             policy,
             diagnostics,
+            std_command,
         };
         let names = TopicNames {
             obs: obs_topic,
@@ -228,10 +247,19 @@ impl DdsSide {
             novice,
             expert,
             episode,
+            std,
         } = self;
-        drop((pubs, obs, novice, expert, episode));
+        drop((pubs, obs, novice, expert, episode, std));
         spinner.stop(node).await;
         drop(ctx);
+    }
+
+    /// Resolves once the expert's publisher is matched (its standard topic in io standard).
+    fn expert_matched(&self) -> std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send + '_>> {
+        match &self.std {
+            Some(s) => s.wait_for_expert(&self.node),
+            None => Box::pin(self.expert.wait_for_publisher(&self.node)),
+        }
     }
 }
 
@@ -289,7 +317,11 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     };
     let mut current = declared;
     let remaps = ros.remaps.clone();
-    let (mut dds, pubs, names) = DdsSide::open(&id, &remaps, node_options(&current))?;
+    let standard_cfg = (settings.standard.io == Io::Standard).then(|| settings.standard.clone());
+    let frame_id = settings.frame_id.clone();
+    let std_args = standard_cfg.as_ref().map(|c| (c, frame_id.as_str()));
+    let (mut dds, pubs, names) = DdsSide::open(&id, &remaps, node_options(&current), std_args)?;
+    let std_names = dds.std.as_ref().map(|s| s.names.clone());
     let queries_topic = id.resolve(QUERIES_TOPIC, &remaps)?;
 
     let record_dir = opts
@@ -322,7 +354,11 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         last_policy: None,
     };
     arb.start(&mut out);
-    let expert_topic = names.expert.clone();
+    let expert_topic = match &std_names {
+        // The order of StdSide::names: state, novice, expert, ...
+        Some(n) => n.get(2).cloned().unwrap_or_default(),
+        None => names.expert.clone(),
+    };
 
     // The sim starts a lockstep run on this latched status. Announce it once the expert's
     // publisher is matched: commands the expert sends before that match are lost (volatile
@@ -334,7 +370,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     while !expert_matched {
         // Event-driven (the spinner feeds it); polling get_publisher_count logs an ERROR while
         // the node does not know its own reader yet.
-        let wait = dds.expert.wait_for_publisher(&dds.node);
+        let wait = dds.expert_matched();
         if tokio::time::timeout(startup_wait, wait).await.is_ok() {
             expert_matched = true;
             log::info!(
@@ -365,7 +401,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 arb.on_parameter(&name, &v);
                 current.insert(name, v);
             }
-            let (new, pubs, _) = DdsSide::open(&id, &remaps, node_options(&current))?;
+            let (new, pubs, _) = DdsSide::open(&id, &remaps, node_options(&current), std_args)?;
             let old = std::mem::replace(&mut dds, new);
             let old_pubs = out.replace(pubs);
             old.close(old_pubs).await;
@@ -378,6 +414,10 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         }
     }
     arb.announce(&mut out);
+    let mut front = standard_cfg.map(|c| StandardFront::new(c, &arb));
+    if let Some(n) = &std_names {
+        log::info!("io standard: {}", n.join(", "));
+    }
     let g = arb.gate_config();
     log::info!(
         "{fqn} up: {} -> {} (+ {}); gate {} tau {} k {}; {} mode",
@@ -404,7 +444,15 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         diag_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let ctrl_c = super::shutdown_signal();
         tokio::pin!(ctrl_c);
-        let mut late_match = Box::pin(dds.expert.wait_for_publisher(&dds.node));
+        let mut late_match = dds.expert_matched();
+        // io standard: its inputs as one stream, and the control timer (tick: timer).
+        let mut std_events = dds.std.as_ref().map(|s| s.events());
+        let timer_period = front
+            .as_ref()
+            .filter(|f| f.config().tick == Tick::Timer)
+            .map(|f| f.config().control_period);
+        let mut control = tokio::time::interval(timer_period.unwrap_or(Duration::from_secs(3600)));
+        control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
 
         loop {
             let deadline = arb.next_deadline();
@@ -419,8 +467,21 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 _ = &mut ctrl_c => break,
                 // Episode events first: a START ready together with its first observation is
                 // handled before it.
+                Some(ev) = next_std(&mut std_events) => {
+                    if let (Some(f), Some(side)) = (front.as_mut(), dds.std.as_ref()) {
+                        on_std_event(f, side, &mut arb, ev, &mut out);
+                    }
+                }
+                _ = control.tick(), if timer_period.is_some() => {
+                    if let Some(f) = front.as_mut() {
+                        f.on_timer(&mut arb, Instant::now(), &mut out);
+                    }
+                }
                 Some(r) = episode_stream.next() => match r {
-                    Ok((ev, _)) => arb.on_episode(ev, Instant::now(), &mut out),
+                    Ok((ev, _)) => match front.as_mut() {
+                        Some(f) => f.on_episode(&mut arb, ev, Instant::now(), &mut out),
+                        None => arb.on_episode(ev, Instant::now(), &mut out),
+                    },
                     Err(e) => arb.on_malformed("episode event", &e),
                 },
                 Some(r) = obs_stream.next() => match r {
@@ -435,7 +496,10 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                     Ok((c, _)) => arb.on_novice(c, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("novice command", &e),
                 },
-                _ = sleep => arb.on_deadline(Instant::now(), &mut out),
+                _ = sleep => match front.as_mut() {
+                    Some(f) => f.on_deadline(&mut arb, Instant::now(), &mut out),
+                    None => arb.on_deadline(Instant::now(), &mut out),
+                },
                 Some(t) = train_rx.recv() => arb.on_trained(t, &mut out),
                 Some((name, v)) = param_rx.recv() => arb.on_parameter(&name, &v),
                 _ = diag_tick.tick() => arb.on_tick(Instant::now(), &mut out),
@@ -452,4 +516,41 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     arb.shutdown(Instant::now(), &mut out);
     dds.close(out.pubs).await;
     Ok(())
+}
+
+/// The next io-standard input (never, in bagger io).
+async fn next_std<S: futures::Stream<Item = StdEvent> + Unpin>(s: &mut Option<S>) -> Option<StdEvent> {
+    match s {
+        Some(s) => s.next().await,
+        None => std::future::pending().await,
+    }
+}
+
+/// One io-standard input to the front; a service request is answered at once.
+fn on_std_event(
+    f: &mut StandardFront,
+    side: &StdSide,
+    arb: &mut ArbiterNode,
+    ev: StdEvent,
+    out: &mut DdsOutputs,
+) {
+    let now = Instant::now();
+    match ev {
+        StdEvent::State(s) => f.on_state(arb, s, now, out),
+        StdEvent::Novice(d) => f.on_novice(arb, d, now, out),
+        StdEvent::Expert(d) => f.on_expert(arb, d, now, out),
+        StdEvent::Lock(b) => f.on_lock(b, now),
+        StdEvent::Return(r) => f.on_return(r),
+        StdEvent::StartEpisode(id) => {
+            let a = f.start_episode(arb, now, out);
+            log::debug!("start_episode: {}", a.message);
+            side.answer(true, id, a);
+        }
+        StdEvent::EndEpisode(id) => {
+            let a = f.end_episode(arb, now, out);
+            log::debug!("end_episode: {}", a.message);
+            side.answer(false, id, a);
+        }
+        StdEvent::Malformed(what, e) => arb.on_malformed(what, &e),
+    }
 }

@@ -167,6 +167,8 @@ pub struct ArbiterNode {
     max_latency: Duration,
     prev_counters: Counters,
     prev_unrecorded: u64,
+    /// Standard io's lock: while set, every command goes out as this one (see [`Self::set_lock`]).
+    lock_command: Option<Vec<f64>>,
 }
 
 impl ArbiterNode {
@@ -250,6 +252,7 @@ impl ArbiterNode {
             max_latency: Duration::ZERO,
             prev_counters: Counters::default(),
             prev_unrecorded: 0,
+            lock_command: None,
             settings,
             fqn,
             arb,
@@ -515,6 +518,38 @@ impl ArbiterNode {
         );
     }
 
+    // ---- standard io hooks (src/ros/standard_node.rs drives them) ----
+
+    /// Decides the open step now with what has arrived (a timer tick: no waiting).
+    pub fn decide_now(&mut self, now: Instant, out: &mut dyn Outputs) {
+        let outs = self.arb.flush(now);
+        self.emit_all(outs, out);
+    }
+
+    /// The lock (standard io): while `Some`, every step's command goes out as that command
+    /// and its Decision says FALLBACK, reason `locked`; the gate still decides and a label is
+    /// still recorded.
+    pub fn set_lock(&mut self, command: Option<Vec<f64>>) {
+        self.lock_command = command;
+    }
+
+    /// The command sent without a valid one: `safe_command`, else zero (in the bounds).
+    pub fn safe_command(&self) -> Vec<f64> {
+        match &self.settings.arbiter.fallback {
+            crate::arbiter::Fallback::Safe(c) => c.clone(),
+            _ => self.settings.arbiter.bounds.zero(),
+        }
+    }
+
+    /// Whether the lock holds (the last [`Self::set_lock`]).
+    pub fn lock_active(&self) -> bool {
+        self.lock_command.is_some()
+    }
+
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+
     // ---- views (for the wrapper's log lines and for tests) ----
 
     pub fn arbiter(&self) -> &Arbiter {
@@ -590,6 +625,12 @@ impl ArbiterNode {
             decision.header.frame_id = frame.clone();
         }
         if let Some(mut cmd) = o.command {
+            if let Some(locked) = &self.lock_command {
+                cmd.data.clone_from(locked);
+                cmd.model_version = 0;
+                decision.source = Source::Fallback.code();
+                decision.reason = "locked".to_owned();
+            }
             if !frame.is_empty() {
                 cmd.header.frame_id = frame.clone();
             }

@@ -54,7 +54,7 @@ pub fn param_specs() -> Vec<ParamSpec> {
         elem: Range::finite(),
     };
     let timeout = Range::above(0.0, MAX_MS);
-    vec![
+    let mut specs = vec![
         ParamSpec {
             runtime: true,
             ..s(
@@ -318,7 +318,10 @@ pub fn param_specs() -> Vec<ParamSpec> {
             count(0.0, 100.0),
             "train psi on K-fold out-of-fold novice errors (0 or 1: in-sample errors, as the paper)",
         ),
-    ]
+    ];
+    // The standard interfaces (io: standard; README, "Next to ros2_control").
+    specs.extend(super::standard_io::param_specs(true));
+    specs
 }
 
 /// A value error naming `name` (one parameter, or several joined by `, `).
@@ -360,6 +363,8 @@ pub struct Settings {
     pub frame_id: String,
     /// How long to wait for the expert's publisher before announcing the status (zero: not).
     pub startup_wait: Duration,
+    /// The standard interfaces (`io`, topics, tick, lock); used when `io` is standard.
+    pub standard: super::standard_io::StandardConfig,
 }
 
 /// A duration parameter in ms (already range-checked; checked again, never a panic).
@@ -494,6 +499,7 @@ impl Settings {
             record_inputs: p.bool("record_inputs")?,
             frame_id: p.string("frame_id")?,
             startup_wait: millis(p, "startup_wait_ms")?,
+            standard: super::standard_io::StandardConfig::from_params(p, obs_dim, act_dim)?,
         })
     }
 }

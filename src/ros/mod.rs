@@ -15,6 +15,9 @@ pub mod diagnostics;
 pub mod novice_node;
 pub mod params;
 pub mod recorder;
+pub mod standard_dds;
+pub mod standard_io;
+pub mod standard_node;
 
 use ros2_client::{
     Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
