@@ -6,7 +6,10 @@
 //! replaces the old one between two observations (the swap is a pointer assignment on the one
 //! task that also answers observations, so no step sees half a policy).
 //!
-//! Parameters: `obs_dim` (0: any), `frame_id`.
+//! Parameters: `obs_dim` (0: any), `frame_id`; with `io: standard` (the arbiter's parameters
+//! `state_type`, `state_topic`, `state_joints`, `state_fields`, `command_type`, `novice_topic`)
+//! it also answers every state message (JointState / Float64MultiArray, through the arbiter's
+//! adapter) with an unstamped command on `novice_topic` (Float64MultiArray or Twist).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -42,6 +45,9 @@ pub fn param_specs() -> Vec<ParamSpec> {
             constraint: Constraint::Any,
         },
     ]
+    .into_iter()
+    .chain(super::standard_io::param_specs(false))
+    .collect()
 }
 
 /// What `bagger novice` was asked to do.
@@ -99,6 +105,24 @@ pub async fn run_novice(opts: NoviceOptions) -> Result<(), RosError> {
         "novice/command",
         qos::reliable(qos::COMMAND_DEPTH),
     )?;
+    let standard = match super::standard_io::io(&params)? {
+        super::standard_io::Io::Standard => {
+            let adapter = super::standard_io::state_adapter(&params, params.usize("obs_dim")?)?;
+            let side = super::standard_dds::NoviceSide::open(
+                &mut node,
+                &id,
+                &remaps,
+                &adapter,
+                &params.string("state_topic")?,
+                super::standard_io::command_type(&params)?,
+                &params.string("novice_topic")?,
+                &frame_id,
+            )?;
+            log::info!("io standard: {} -> {}", side.names.0, side.names.1);
+            Some((side, adapter))
+        }
+        super::standard_io::Io::Bagger => None,
+    };
     let spinner = Spinner::start(&mut node)?;
     log::info!(
         "{} up: {obs_topic} -> {cmd_topic}, policy from {policy_topic}",
@@ -119,6 +143,11 @@ pub async fn run_novice(opts: NoviceOptions) -> Result<(), RosError> {
     tokio::pin!(obs_stream);
     let policy_stream = policy_sub.async_stream();
     tokio::pin!(policy_stream);
+    let (std_side, mut std_adapter) = match standard {
+        Some((s, a)) => (Some(s), Some(a)),
+        None => (None, None),
+    };
+    let mut std_states = std_side.as_ref().map(|s| s.states());
     let mut served: u64 = 0;
     let mut skipped: u64 = 0;
     let ctrl_c = super::shutdown_signal();
@@ -139,6 +168,24 @@ pub async fn run_novice(opts: NoviceOptions) -> Result<(), RosError> {
                 },
                 Err(e) => log::warn!("unreadable policy update: {e:?}"),
             },
+            Some(r) = next_state(&mut std_states) => {
+                let (Some(cur), Some(side), Some(adapter)) = (&current, &std_side, std_adapter.as_mut()) else {
+                    continue;
+                };
+                adapter.dim = if obs_dim > 0 { obs_dim } else { cur.policy.obs_dim() };
+                match r.map_err(|e| e.to_string()).and_then(|m| m.adapt(adapter).map_err(|e| e.to_string())) {
+                    Ok(state) => match side.publish(&cur.policy.act(&state)) {
+                        Ok(()) => served += 1,
+                        Err(e) => log::warn!("publishing a command: {e}"),
+                    },
+                    Err(e) => {
+                        skipped += 1;
+                        if skipped.is_power_of_two() {
+                            log::warn!("{skipped} states unusable; the last: {e}");
+                        }
+                    }
+                }
+            }
             Some(r) = obs_stream.next() => {
                 let t0 = Instant::now();
                 let obs = match r {
@@ -198,5 +245,13 @@ fn load_policy(bytes: &[u8]) -> Result<(NovicePolicy, u64), RosError> {
         Err(e) => NovicePolicy::from_bytes(bytes)
             .map(|p| (p, 0))
             .map_err(|e2| RosError::Model(format!("not a model ({e}) nor a policy ({e2})"))),
+    }
+}
+
+/// The next io-standard state (never, in bagger io).
+async fn next_state<S: futures::Stream + Unpin>(s: &mut Option<S>) -> Option<S::Item> {
+    match s {
+        Some(s) => s.next().await,
+        None => std::future::pending().await,
     }
 }

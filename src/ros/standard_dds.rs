@@ -61,17 +61,20 @@ pub struct StdPublisher {
 
 impl StdPublisher {
     pub fn publish(&self, data: &[f64]) {
-        let r = match (&self.publisher, self.adapter.to_message(data, &self.frame_id)) {
-            (CmdPub::Array(p), StdCommand::Array(m)) => p.publish(m).map_err(|e| format!("{e:?}")),
-            (CmdPub::Twist(p), StdCommand::Twist(m)) => p.publish(m).map_err(|e| format!("{e:?}")),
-            (CmdPub::Stamped(p), StdCommand::TwistStamped(m)) => {
-                p.publish(m).map_err(|e| format!("{e:?}"))
-            }
-            _ => Err("command type and publisher differ".to_owned()),
-        };
-        if let Err(e) = r {
+        if let Err(e) = send(&self.publisher, self.adapter.to_message(data, &self.frame_id)) {
             log::error!("publishing a command: {e}");
         }
+    }
+}
+
+fn send(publisher: &CmdPub, msg: StdCommand) -> Result<(), String> {
+    match (publisher, msg) {
+        (CmdPub::Array(p), StdCommand::Array(m)) => p.publish(m).map_err(|e| format!("{e:?}")),
+        (CmdPub::Twist(p), StdCommand::Twist(m)) => p.publish(m).map_err(|e| format!("{e:?}")),
+        (CmdPub::Stamped(p), StdCommand::TwistStamped(m)) => {
+            p.publish(m).map_err(|e| format!("{e:?}"))
+        }
+        _ => Err("command type and publisher differ".to_owned()),
     }
 }
 
@@ -318,5 +321,97 @@ impl StdSide {
             CmdSub::Twist(s) => Box::pin(s.wait_for_publisher(node)),
             CmdSub::Stamped(s) => Box::pin(s.wait_for_publisher(node)),
         }
+    }
+}
+
+/// A state message as it came (the novice adapts it once it knows its policy's size).
+pub enum StateMsg {
+    Joint(JointState),
+    Array(Float64MultiArray),
+}
+
+impl StateMsg {
+    pub fn adapt(&self, a: &StateAdapter) -> Result<Vec<f64>, AdapterError> {
+        match self {
+            StateMsg::Joint(m) => a.from_joint_state(m),
+            StateMsg::Array(m) => a.from_array(m),
+        }
+    }
+}
+
+/// `bagger novice`'s io-standard side: the state subscription and the command publisher.
+pub struct NoviceSide {
+    state: StateSub,
+    publisher: CmdPub,
+    kind: CommandType,
+    frame_id: String,
+    /// Resolved state and command topics.
+    pub names: (String, String),
+}
+
+impl NoviceSide {
+    pub fn open(
+        n: &mut Node,
+        id: &NodeIdentity,
+        remaps: &[Remap],
+        state: &StateAdapter,
+        state_topic: &str,
+        command: CommandType,
+        command_topic: &str,
+        frame_id: &str,
+    ) -> Result<NoviceSide, RosError> {
+        let sq = qos::reliable(qos::OBSERVATION_DEPTH);
+        let (st, state) = match state.kind {
+            StateType::JointState => {
+                let (t, s) = subscription::<JointState>(n, id, remaps, state_topic, sq)?;
+                (t, StateSub::Joint(s))
+            }
+            StateType::Float64Array => {
+                let (t, s) = subscription::<Float64MultiArray>(n, id, remaps, state_topic, sq)?;
+                (t, StateSub::Array(s))
+            }
+        };
+        let cq = qos::reliable(qos::COMMAND_DEPTH);
+        let (ct, publisher) = match command {
+            CommandType::Float64Array => {
+                let (t, p) = publisher::<Float64MultiArray>(n, id, remaps, command_topic, cq)?;
+                (t, CmdPub::Array(p))
+            }
+            CommandType::Twist => {
+                let (t, p) = publisher::<Twist>(n, id, remaps, command_topic, cq)?;
+                (t, CmdPub::Twist(p))
+            }
+            CommandType::TwistStamped => {
+                let (t, p) = publisher::<TwistStamped>(n, id, remaps, command_topic, cq)?;
+                (t, CmdPub::Stamped(p))
+            }
+        };
+        Ok(NoviceSide {
+            state,
+            publisher,
+            kind: command,
+            frame_id: frame_id.to_owned(),
+            names: (st, ct),
+        })
+    }
+
+    /// The state messages (`Err`: one that did not decode).
+    pub fn states(&self) -> Pin<Box<dyn Stream<Item = Result<StateMsg, String>> + '_>> {
+        match &self.state {
+            StateSub::Joint(s) => Box::pin(s.async_stream().map(|r| match r {
+                Ok((m, _)) => Ok(StateMsg::Joint(m)),
+                Err(e) => Err(format!("{e:?}")),
+            })),
+            StateSub::Array(s) => Box::pin(s.async_stream().map(|r| match r {
+                Ok((m, _)) => Ok(StateMsg::Array(m)),
+                Err(e) => Err(format!("{e:?}")),
+            })),
+        }
+    }
+
+    /// Publishes command `data` in the configured type.
+    pub fn publish(&self, data: &[f64]) -> Result<(), String> {
+        let adapter = CommandAdapter::new(self.kind, data.len())?;
+        send(&self.publisher, adapter.to_message(data, &self.frame_id))
     }
 }

@@ -450,12 +450,9 @@ fn millis(p: &ParamSet, name: &str) -> Result<Duration, RosError> {
     Duration::try_from_secs_f64(v / 1e3).map_err(|e| bad(name, format!("{v} ms: {e}")))
 }
 
-/// The state adapter and the command type from the parameters (the novice's part).
-pub fn state_and_command(
-    p: &ParamSet,
-    obs_dim: usize,
-    act_dim: usize,
-) -> Result<(StateAdapter, CommandAdapter), RosError> {
+/// The state adapter from the parameters; `obs_dim` 0 (the novice: its policy's) skips the
+/// check against the joints and fields.
+pub fn state_adapter(p: &ParamSet, obs_dim: usize) -> Result<StateAdapter, RosError> {
     let kind = match string(p, "state_type")?.as_str() {
         "float64_array" => StateType::Float64Array,
         _ => StateType::JointState,
@@ -478,7 +475,7 @@ pub fn state_and_command(
         if fields.is_empty() {
             return Err(bad("state_fields", "empty: name at least one field".into()));
         }
-        if !joints.is_empty() && joints.len() * fields.len() != obs_dim {
+        if obs_dim > 0 && !joints.is_empty() && joints.len() * fields.len() != obs_dim {
             return Err(bad(
                 "state_joints, state_fields, obs_dim",
                 format!(
@@ -490,22 +487,33 @@ pub fn state_and_command(
             ));
         }
     }
-    let command_kind = match string(p, "command_type")?.as_str() {
+    Ok(StateAdapter {
+        kind,
+        joints,
+        fields,
+        dim: obs_dim,
+    })
+}
+
+/// The `command_type` parameter.
+pub fn command_type(p: &ParamSet) -> Result<CommandType, RosError> {
+    Ok(match string(p, "command_type")?.as_str() {
         "twist" => CommandType::Twist,
         "twist_stamped" => CommandType::TwistStamped,
         _ => CommandType::Float64Array,
-    };
-    let command =
-        CommandAdapter::new(command_kind, act_dim).map_err(|e| bad("command_type, act_dim", e))?;
-    Ok((
-        StateAdapter {
-            kind,
-            joints,
-            fields,
-            dim: obs_dim,
-        },
-        command,
-    ))
+    })
+}
+
+/// The state adapter and the command adapter from the parameters.
+pub fn state_and_command(
+    p: &ParamSet,
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<(StateAdapter, CommandAdapter), RosError> {
+    let state = state_adapter(p, obs_dim)?;
+    let command = CommandAdapter::new(command_type(p)?, act_dim)
+        .map_err(|e| bad("command_type, act_dim", e))?;
+    Ok((state, command))
 }
 
 /// `io` from the parameters.
