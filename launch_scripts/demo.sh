@@ -20,6 +20,9 @@ Options:
   --task reacher|hopper|pusher   the task (default reacher)
   --episodes N            episodes to run (default 20)
   --realtime              real-time mode (fixed control rate) instead of lockstep
+  --io bagger|standard    standard: the robot side as ros2_control speaks (/joint_states,
+                          Float64MultiArray efforts, episodes by the arbiter's Trigger services;
+                          params config/ros2_control_example.yaml, Reacher only)
   --seed S                episode e is reset with seed S + e (default 0)
   --params FILE           arbiter params file (default config/<task>.yaml)
   --out DIR               run directory (default runs/<timestamp>)
@@ -42,12 +45,14 @@ VIDEO=""
 ISOLATE=1
 SETUP=1
 EXTRA=()
+IO=bagger
 ORIG_ARGS=("$@")
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --task) TASK="${2:?--task needs a value}"; shift ;;
         --episodes) EPISODES="${2:?--episodes needs a value}"; shift ;;
         --realtime) MODE=realtime ;;
+        --io) IO="${2:?--io needs bagger or standard}"; shift ;;
         --seed) SEED="${2:?--seed needs a value}"; shift ;;
         --params) PARAMS="${2:?--params needs a file}"; shift ;;
         --out) OUT="${2:?--out needs a directory}"; shift ;;
@@ -62,6 +67,10 @@ while [[ $# -gt 0 ]]; do
     shift
 done
 case "$TASK" in reacher|hopper|pusher) ;; *) echo "demo.sh: --task must be reacher, hopper or pusher" >&2; exit 2 ;; esac
+case "$IO" in bagger|standard) ;; *) echo "demo.sh: --io must be bagger or standard" >&2; exit 2 ;; esac
+if [[ "$IO" == standard && "$TASK" != reacher && -z "$PARAMS" ]]; then
+    echo "demo.sh: --io standard ships a params file for reacher only; give --params FILE" >&2; exit 2
+fi
 [[ "$EPISODES" =~ ^[0-9]+$ && "$EPISODES" -gt 0 ]] || { echo "demo.sh: --episodes must be a positive integer" >&2; exit 2; }
 
 # Set-up needs the package registries, so it runs before entering the namespace.
@@ -73,11 +82,16 @@ if [[ $ISOLATE -eq 1 ]]; then
 fi
 
 PY="$ROOT/.venv/bin/python"
+# This checkout's sim_bridge, whichever checkout the venv's editable install points to.
+export PYTHONPATH="$ROOT/sim_bridge${PYTHONPATH:+:$PYTHONPATH}"
 BAGGER="$ROOT/target/release/bagger"
 [[ -x "$PY" ]] || { echo "demo.sh: $PY missing: run launch_scripts/setup.sh" >&2; exit 1; }
 [[ -x "$BAGGER" ]] || { echo "demo.sh: $BAGGER missing: run launch_scripts/setup.sh" >&2; exit 1; }
 "$PY" -c 'import bagger_msgs.msg, sim_bridge' 2>/dev/null \
     || { echo "demo.sh: bagger_msgs / sim_bridge not importable: run launch_scripts/setup.sh" >&2; exit 1; }
+if [[ "$IO" == standard ]]; then
+    [[ -n "$PARAMS" ]] || PARAMS="$ROOT/config/ros2_control_example.yaml"
+fi
 [[ -n "$PARAMS" ]] || PARAMS="$ROOT/config/$TASK.yaml"
 [[ -f "$PARAMS" ]] || { echo "demo.sh: params file $PARAMS not found" >&2; exit 1; }
 
@@ -123,12 +137,15 @@ spawn() { # NAME CMD... : start CMD in the background, its output in $OUT/NAME.l
 
 ROS=(--ros-args --params-file "$PARAMS" -p "mode:=$MODE" -p "seed:=$SEED"
      -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM")
-echo "[demo] $TASK, $EPISODES episodes, $MODE; run directory $OUT"
+# io standard: the state is the joint state (obs_dim from the params file), not the task's observation.
+[[ "$IO" == standard ]] && ROS=(--ros-args --params-file "$PARAMS" -p "mode:=$MODE" -p "seed:=$SEED"
+     -p "act_dim:=$ACT_DIM")
+echo "[demo] $TASK, $EPISODES episodes, $MODE, io $IO; run directory $OUT"
 
 start_nodes() {
     spawn arbiter "$BAGGER" arbiter --record-dir "$OUT/record" "${ROS[@]}" "${EXTRA[@]}"
     spawn novice "$BAGGER" novice --ros-args --params-file "$PARAMS"
-    spawn expert "$PY" -m sim_bridge expert --task "$TASK"
+    spawn expert "$PY" -m sim_bridge expert --task "$TASK" --io "$IO"
 }
 
 # Waits until the arbiter is up (or has died: reported at the end); prints how its start went.
@@ -158,7 +175,7 @@ wait_for_arbiter
 export STARTUP_NOTE
 
 SIM=("$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode "$MODE" --seed "$SEED"
-     --csv "$OUT/metrics.csv")
+     --csv "$OUT/metrics.csv" --io "$IO")
 [[ -n "$VIDEO" ]] && SIM+=(--video-dir "$OUT/video" --video-episodes "$VIDEO")
 # The sim runs in the background so that a Ctrl-C / TERM reaches this script at once: the trap
 # stops the sim (which writes its last CSV row and summary), then the summary below still runs.

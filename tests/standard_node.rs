@@ -87,7 +87,10 @@ fn state(k: u32) -> Vec<f64> {
 
 fn expert_action(k: u32) -> Vec<f64> {
     let s = state(k);
-    vec![(0.8 * s[0]).clamp(-1.0, 1.0), (-0.5 * s[1]).clamp(-1.0, 1.0)]
+    vec![
+        (0.8 * s[0]).clamp(-1.0, 1.0),
+        (-0.5 * s[1]).clamp(-1.0, 1.0),
+    ]
 }
 
 fn ms(t0: Instant, m: u64) -> Instant {
@@ -103,7 +106,7 @@ fn services_frame_episodes_and_every_state_gets_one_command() {
     let t0 = Instant::now();
 
     // Outside an episode: the safe command, no Decision.
-    f.on_state(&mut n, Ok(state(0)), t0, &mut out);
+    f.on_state(&mut n, Ok(state(0)), None, t0, &mut out);
     assert_eq!(out.commands.len(), 1);
     assert_eq!(out.commands[0].data, [0.0, 0.0]);
     assert!(out.decisions.is_empty());
@@ -113,20 +116,26 @@ fn services_frame_episodes_and_every_state_gets_one_command() {
         let a = f.start_episode(&mut n, ms(t0, 1), &mut out);
         assert!(a.success, "{a:?}");
         assert_eq!(a.message, format!("episode {e} started"));
-        assert!(!f.start_episode(&mut n, ms(t0, 1), &mut out).success, "one open episode");
+        assert!(
+            !f.start_episode(&mut n, ms(t0, 1), &mut out).success,
+            "one open episode"
+        );
         let (c0, d0) = (out.commands.len(), out.decisions.len());
         for k in 0..5u32 {
             let now = ms(t0, 10 + u64::from(k) * 20);
-            f.on_state(&mut n, Ok(state(k)), now, &mut out);
+            f.on_state(&mut n, Ok(state(k)), None, now, &mut out);
             // No model yet: the expert acts, as soon as its command arrives after the state.
-            f.on_expert(&mut n, expert_action(k), now, &mut out);
+            f.on_expert(&mut n, expert_action(k), None, now, &mut out);
             // A second expert command for the same step is a duplicate: nothing more goes out.
-            f.on_expert(&mut n, expert_action(k), now, &mut out);
+            f.on_expert(&mut n, expert_action(k), None, now, &mut out);
         }
         f.on_return(-3.5);
         let a = f.end_episode(&mut n, ms(t0, 200), &mut out);
         assert!(a.success);
-        assert_eq!(a.message, format!("episode {e} ended after 5 steps, return -3.5"));
+        assert_eq!(
+            a.message,
+            format!("episode {e} ended after 5 steps, return -3.5")
+        );
         let cmds = &out.commands[c0..];
         let decs = &out.decisions[d0..];
         assert_eq!(cmds.len(), 5, "one command per state");
@@ -141,9 +150,16 @@ fn services_frame_episodes_and_every_state_gets_one_command() {
         for job in std::mem::take(&mut out.jobs) {
             n.on_trained(job.run(), &mut out);
         }
-        assert_eq!(out.statuses.last().unwrap().last_episode_processed, i64::from(e));
+        assert_eq!(
+            out.statuses.last().unwrap().last_episode_processed,
+            i64::from(e)
+        );
     }
-    assert!(n.arbiter().model_version() >= 1, "retrained between episodes: {:?}", out.statuses.last());
+    assert!(
+        n.arbiter().model_version() >= 1,
+        "retrained between episodes: {:?}",
+        out.statuses.last()
+    );
     n.shutdown(ms(t0, 300), &mut out);
     let (queries, _) = read_queries(&bag).unwrap();
     assert_eq!(queries.len(), 10, "every query of both episodes on disk");
@@ -156,7 +172,7 @@ fn a_missing_expert_or_a_bad_state_gives_the_safe_command() {
     let mut out = Captured::default();
     let t0 = Instant::now();
     f.start_episode(&mut n, t0, &mut out);
-    f.on_state(&mut n, Ok(state(0)), t0, &mut out);
+    f.on_state(&mut n, Ok(state(0)), None, t0, &mut out);
     // The expert never answers: at its timeout (500 ms) the fallback.
     assert!(n.next_deadline().is_some());
     f.on_deadline(&mut n, ms(t0, 501), &mut out);
@@ -167,6 +183,7 @@ fn a_missing_expert_or_a_bad_state_gives_the_safe_command() {
     f.on_state(
         &mut n,
         Err(AdapterError::MissingJoint("target_y".into())),
+        None,
         ms(t0, 520),
         &mut out,
     );
@@ -175,8 +192,8 @@ fn a_missing_expert_or_a_bad_state_gives_the_safe_command() {
     assert_eq!(out.decisions.len(), 1);
     assert_eq!(f.counts().bad_state, 1);
     // The next state is step 1 (the bad message opened no step).
-    f.on_state(&mut n, Ok(state(1)), ms(t0, 540), &mut out);
-    f.on_expert(&mut n, expert_action(1), ms(t0, 541), &mut out);
+    f.on_state(&mut n, Ok(state(1)), None, ms(t0, 540), &mut out);
+    f.on_expert(&mut n, expert_action(1), None, ms(t0, 541), &mut out);
     assert_eq!((out.decisions[1].episode, out.decisions[1].step), (0, 1));
 }
 
@@ -195,8 +212,8 @@ fn the_lock_forces_the_safe_command_while_set_and_when_silent() {
     let t0 = Instant::now();
     f.start_episode(&mut n, t0, &mut out);
     let step = |f: &mut StandardFront, n: &mut ArbiterNode, out: &mut Captured, k: u32, at| {
-        f.on_state(n, Ok(state(k)), at, out);
-        f.on_expert(n, expert_action(k), at, out);
+        f.on_state(n, Ok(state(k)), None, at, out);
+        f.on_expert(n, expert_action(k), None, at, out);
         (
             out.commands.last().unwrap().data.clone(),
             out.decisions.last().unwrap().clone(),
@@ -205,7 +222,10 @@ fn the_lock_forces_the_safe_command_while_set_and_when_silent() {
     // Never heard from the lock's publisher: locked (as twist_mux).
     let (c, d) = step(&mut f, &mut n, &mut out, 0, ms(t0, 1));
     assert_eq!(c, [0.25, -0.25]);
-    assert_eq!((d.source, d.reason.as_str()), (Source::Fallback.code(), "locked"));
+    assert_eq!(
+        (d.source, d.reason.as_str()),
+        (Source::Fallback.code(), "locked")
+    );
     assert!(d.query, "the expert's label is still recorded while locked");
     // Released: the expert's command goes out.
     f.on_lock(false, ms(t0, 10));
@@ -222,7 +242,11 @@ fn the_lock_forces_the_safe_command_while_set_and_when_silent() {
     assert_eq!(c, expert_action(3), "90 ms of silence: not yet");
     let (c, d) = step(&mut f, &mut n, &mut out, 4, ms(t0, 160));
     assert_eq!((c, d.reason.as_str()), (vec![0.25, -0.25], "locked"));
-    assert_eq!(out.commands.len(), 5, "one command per state, locked or not");
+    assert_eq!(
+        out.commands.len(),
+        5,
+        "one command per state, locked or not"
+    );
 }
 
 #[test]
@@ -242,10 +266,10 @@ fn timer_ticks_take_the_freshest_commands_within_their_timeouts() {
     f.on_timer(&mut n, t0, &mut out);
     assert_eq!(out.commands.len(), 1);
     f.start_episode(&mut n, t0, &mut out);
-    f.on_state(&mut n, Ok(state(0)), ms(t0, 1), &mut out);
+    f.on_state(&mut n, Ok(state(0)), None, ms(t0, 1), &mut out);
     assert_eq!(out.commands.len(), 1, "a state is no tick in timer mode");
-    f.on_expert(&mut n, vec![0.5, 0.5], ms(t0, 2), &mut out);
-    f.on_expert(&mut n, vec![0.1, 0.2], ms(t0, 3), &mut out);
+    f.on_expert(&mut n, vec![0.5, 0.5], None, ms(t0, 2), &mut out);
+    f.on_expert(&mut n, vec![0.1, 0.2], None, ms(t0, 3), &mut out);
     // Tick: the freshest expert command, decided at once.
     f.on_timer(&mut n, ms(t0, 10), &mut out);
     assert_eq!(out.commands.len(), 2);
@@ -280,8 +304,8 @@ fn the_episode_topic_still_frames_episodes() {
         length: 1,
     };
     f.on_episode(&mut n, ev(EpisodeEvent::START, 5), t0, &mut out);
-    f.on_state(&mut n, Ok(state(0)), t0, &mut out);
-    f.on_expert(&mut n, expert_action(0), t0, &mut out);
+    f.on_state(&mut n, Ok(state(0)), None, t0, &mut out);
+    f.on_expert(&mut n, expert_action(0), None, t0, &mut out);
     assert_eq!((out.decisions[0].episode, out.decisions[0].step), (5, 0));
     f.on_episode(&mut n, ev(EpisodeEvent::END, 5), ms(t0, 5), &mut out);
     assert_eq!(f.episode(), None);
@@ -311,9 +335,15 @@ fn bad_standard_parameters_are_refused_naming_them() {
         }
     };
     let e = refused(&[("state_joints", "[a, b, c]"), ("obs_dim", "8")]);
-    assert!(e.starts_with("parameter state_joints, state_fields, obs_dim: "), "{e}");
+    assert!(
+        e.starts_with("parameter state_joints, state_fields, obs_dim: "),
+        "{e}"
+    );
     let e = refused(&[("state_fields", "[position, torque]")]);
-    assert!(e.contains("\"torque\" is not one of position|velocity|effort"), "{e}");
+    assert!(
+        e.contains("\"torque\" is not one of position|velocity|effort"),
+        "{e}"
+    );
     let e = refused(&[
         ("command_type", "twist"),
         ("act_dim", "4"),
@@ -325,4 +355,23 @@ fn bad_standard_parameters_are_refused_naming_them() {
     assert!(e.starts_with("parameter tick: "), "{e}");
     let e = refused(&[("control_rate_hz", "0.0")]);
     assert!(e.starts_with("parameter control_rate_hz: "), "{e}");
+}
+
+#[test]
+fn a_command_sent_before_the_state_does_not_answer_it() {
+    let (mut n, mut f) = setup(&[], None);
+    let mut out = Captured::default();
+    let t0 = Instant::now();
+    f.start_episode(&mut n, t0, &mut out);
+    f.on_state(&mut n, Ok(state(0)), Some(1_000), t0, &mut out);
+    f.on_expert(&mut n, expert_action(0), Some(1_500), ms(t0, 1), &mut out);
+    // State 1 sent at 2000 ns; the expert's late answer to state 0 (sent at 1900) arrives
+    // after it: not step 1's label.
+    f.on_state(&mut n, Ok(state(1)), Some(2_000), ms(t0, 2), &mut out);
+    f.on_expert(&mut n, vec![0.9, 0.9], Some(1_900), ms(t0, 3), &mut out);
+    assert_eq!(out.decisions.len(), 1);
+    assert_eq!(f.counts().sent_before_state, 1);
+    f.on_expert(&mut n, expert_action(1), Some(2_100), ms(t0, 4), &mut out);
+    assert_eq!(out.decisions.len(), 2);
+    assert_eq!(out.commands[1].data, expert_action(1));
 }

@@ -76,10 +76,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--video-episodes", type=_episodes_list, default=(),
                    help="comma-separated episode numbers to render (with --video-dir)")
     s.add_argument("--node-name", default="sim_bridge")
+    s.add_argument("--io", choices=["bagger", "standard"], default="bagger",
+                   help="bagger: bagger_msgs with (episode, step); standard: /joint_states (JointState) "
+                   "out, Float64MultiArray efforts in on /forward_effort_controller/commands, episodes "
+                   "by the arbiter's ~/start_episode and ~/end_episode services (default bagger)")
+    s.add_argument("--arbiter", default="bagger_arbiter",
+                   help="io standard: the arbiter's node name (its services, default bagger_arbiter)")
 
     e = sub.add_parser("expert", help="run the task's expert as a ROS 2 node (expert/command)")
     e.add_argument("--task", choices=sorted(TASKS), default="reacher")
     e.add_argument("--node-name", default="expert")
+    e.add_argument("--io", choices=["bagger", "standard"], default="bagger",
+                   help="standard: /joint_states in, Float64MultiArray out on expert/commands (default bagger)")
 
     v = sub.add_parser("eval-expert", help="score the expert offline (no ROS) over seeds")
     v.add_argument("--task", choices=sorted(TASKS), default="reacher")
@@ -119,18 +127,27 @@ def _sim(args: argparse.Namespace, ros_args: list[str]) -> int:
     from .ros_common import Stop, ros_node
     from .tasks import make_task
 
+    wait_topics = args.wait_topics
+    if args.io == "standard" and wait_topics == "expert/command,novice/command":
+        wait_topics = "expert/commands,novice/commands"
     cfg = BridgeConfig(
         episodes=args.episodes, mode=args.mode, seed=args.seed, first_episode=args.first_episode,
         rate_hz=args.rate, subscribers=args.subscribers,
         settle_s=args.settle,
-        wait_topics=tuple(t for t in args.wait_topics.split(",") if t.strip()), startup_timeout_s=args.startup_timeout,
+        wait_topics=tuple(t for t in wait_topics.split(",") if t.strip()), startup_timeout_s=args.startup_timeout,
         step_timeout_s=args.step_timeout, episode_timeout_s=args.episode_timeout, csv_path=args.csv,
         video_dir=args.video_dir, video_episodes=args.video_episodes,
     )
     task = make_task(args.task)
     try:
         with ros_node(args.node_name, ros_args) as (node, _):
-            bridge = SimBridge(node, task, cfg)
+            bridge: SimBridge
+            if args.io == "standard":
+                from .standard_io import StandardSimBridge
+
+                bridge = StandardSimBridge(node, task, cfg, arbiter=args.arbiter)
+            else:
+                bridge = SimBridge(node, task, cfg)
             try:
                 results = bridge.run()
             finally:
@@ -153,7 +170,12 @@ def _expert(args: argparse.Namespace, ros_args: list[str]) -> int:
     expert = make_expert(args.task)
     try:
         with ros_node(args.node_name, ros_args) as (node, _):
-            en = ExpertNode(node, expert, task.obs_dim)
+            if args.io == "standard":
+                from .standard_io import StandardExpertNode
+
+                en: ExpertNode | StandardExpertNode = StandardExpertNode(node, expert, task)
+            else:
+                en = ExpertNode(node, expert, task.obs_dim)
             logging.getLogger("sim_bridge.expert").info("expert %s up", expert.name)
             while True:
                 time.sleep(0.5)

@@ -81,9 +81,7 @@ class SimBridge:
         self._commands: dict[tuple[int, int], np.ndarray] = {}
         self._status: ArbiterStatus | None = None
         self._counts: dict[int, _EpisodeCounts] = defaultdict(_EpisodeCounts)
-        self.pub_obs = node.create_publisher(Observation, "observation", QOS_OBSERVATION)
-        self.pub_episode = node.create_publisher(EpisodeEvent, "episode", QOS_EPISODE)
-        self.sub_cmd = node.create_subscription(Command, "command", self._on_command, QOS_COMMAND)
+        self._make_io()
         self.sub_status = node.create_subscription(
             ArbiterStatus, "arbiter/status", self._on_status, QOS_STATUS
         )
@@ -91,6 +89,12 @@ class SimBridge:
             Decision, "decision", self._on_decision, QOS_DECISION
         )
         self.results: list[EpisodeMetrics] = []
+
+    def _make_io(self) -> None:
+        """The state / command / episode endpoints (standard_io.StandardSimBridge has its own)."""
+        self.pub_obs = self.node.create_publisher(Observation, "observation", QOS_OBSERVATION)
+        self.pub_episode = self.node.create_publisher(EpisodeEvent, "episode", QOS_EPISODE)
+        self.sub_cmd = self.node.create_subscription(Command, "command", self._on_command, QOS_COMMAND)
 
     # ------------------------------------------------------------------ callbacks (executor thread)
     def _on_command(self, msg: Command) -> None:

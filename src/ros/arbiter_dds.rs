@@ -255,7 +255,9 @@ impl DdsSide {
     }
 
     /// Resolves once the expert's publisher is matched (its standard topic in io standard).
-    fn expert_matched(&self) -> std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send + '_>> {
+    fn expert_matched(
+        &self,
+    ) -> std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send + '_>> {
         match &self.std {
             Some(s) => s.wait_for_expert(&self.node),
             None => Box::pin(self.expert.wait_for_publisher(&self.node)),
@@ -519,7 +521,9 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
 }
 
 /// The next io-standard input (never, in bagger io).
-async fn next_std<S: futures::Stream<Item = StdEvent> + Unpin>(s: &mut Option<S>) -> Option<StdEvent> {
+async fn next_std<S: futures::Stream<Item = StdEvent> + Unpin>(
+    s: &mut Option<S>,
+) -> Option<StdEvent> {
     match s {
         Some(s) => s.next().await,
         None => std::future::pending().await,
@@ -536,9 +540,9 @@ fn on_std_event(
 ) {
     let now = Instant::now();
     match ev {
-        StdEvent::State(s) => f.on_state(arb, s, now, out),
-        StdEvent::Novice(d) => f.on_novice(arb, d, now, out),
-        StdEvent::Expert(d) => f.on_expert(arb, d, now, out),
+        StdEvent::State(s, sent) => f.on_state(arb, s, sent, now, out),
+        StdEvent::Novice(d, sent) => f.on_novice(arb, d, sent, now, out),
+        StdEvent::Expert(d, sent) => f.on_expert(arb, d, sent, now, out),
         StdEvent::Lock(b) => f.on_lock(b, now),
         StdEvent::Return(r) => f.on_return(r),
         StdEvent::StartEpisode(id) => {

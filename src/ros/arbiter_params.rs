@@ -642,7 +642,7 @@ mod tests {
 
     #[test]
     fn shipped_configs_load_with_every_key_known() {
-        for task in ["reacher", "hopper"] {
+        for task in ["reacher", "hopper", "ros2_control_example"] {
             let (p, s) = load(&[config(task)]).unwrap();
             assert!(p.ignored.is_empty(), "{task}: unknown keys {:?}", p.ignored);
             assert!(s.learner.novelty.enabled(), "{task}: novelty prior on");

@@ -7,7 +7,8 @@ use std::pin::Pin;
 
 use futures::stream::{self, Stream, StreamExt};
 use ros2_client::{
-    Name, Node, Publisher, RmwRequestId, Server, ServiceMapping, ServiceTypeName, Subscription,
+    MessageInfo, Name, Node, Publisher, RmwRequestId, Server, ServiceMapping, ServiceTypeName,
+    Subscription,
 };
 
 use super::args::{NodeIdentity, Remap};
@@ -21,12 +22,18 @@ use crate::msgs::{
     TwistStamped,
 };
 
+/// A message's DDS source timestamp in ns.
+fn sent(i: &MessageInfo) -> Option<i64> {
+    i.source_timestamp().map(|t| t.to_nanos())
+}
+
 /// One standard-interface input, adapted.
 #[derive(Debug)]
 pub enum StdEvent {
-    State(Result<Vec<f64>, AdapterError>),
-    Novice(Vec<f64>),
-    Expert(Vec<f64>),
+    /// A state, and its DDS source timestamp (ns).
+    State(Result<Vec<f64>, AdapterError>, Option<i64>),
+    Novice(Vec<f64>, Option<i64>),
+    Expert(Vec<f64>, Option<i64>),
     Lock(bool),
     Return(f64),
     StartEpisode(RmwRequestId),
@@ -61,7 +68,10 @@ pub struct StdPublisher {
 
 impl StdPublisher {
     pub fn publish(&self, data: &[f64]) {
-        if let Err(e) = send(&self.publisher, self.adapter.to_message(data, &self.frame_id)) {
+        if let Err(e) = send(
+            &self.publisher,
+            self.adapter.to_message(data, &self.frame_id),
+        ) {
             log::error!("publishing a command: {e}");
         }
     }
@@ -232,11 +242,11 @@ impl StdSide {
         let mut all: Vec<Events<'_>> = Vec::new();
         all.push(match &self.state {
             StateSub::Joint(s) => Box::pin(s.async_stream().map(move |r| match r {
-                Ok((m, _)) => StdEvent::State(sa.from_joint_state(&m)),
+                Ok((m, i)) => StdEvent::State(sa.from_joint_state(&m), sent(&i)),
                 Err(e) => StdEvent::Malformed("state", format!("{e:?}")),
             })),
             StateSub::Array(s) => Box::pin(s.async_stream().map(move |r| match r {
-                Ok((m, _)) => StdEvent::State(sa.from_array(&m)),
+                Ok((m, i)) => StdEvent::State(sa.from_array(&m), sent(&i)),
                 Err(e) => StdEvent::Malformed("state", format!("{e:?}")),
             })),
         });
@@ -260,10 +270,12 @@ impl StdSide {
                 Err(e) => StdEvent::Malformed("start_episode request", format!("{e:?}")),
             },
         )));
-        all.push(Box::pin(self.end.receive_request_stream().map(|r| match r {
-            Ok((id, _)) => StdEvent::EndEpisode(id),
-            Err(e) => StdEvent::Malformed("end_episode request", format!("{e:?}")),
-        })));
+        all.push(Box::pin(self.end.receive_request_stream().map(
+            |r| match r {
+                Ok((id, _)) => StdEvent::EndEpisode(id),
+                Err(e) => StdEvent::Malformed("end_episode request", format!("{e:?}")),
+            },
+        )));
         stream::select_all(all)
     }
 
@@ -274,24 +286,24 @@ impl StdSide {
         } else {
             "expert command"
         };
-        let wrap = move |d: Vec<f64>| {
+        let wrap = move |d: Vec<f64>, i: &MessageInfo| {
             if novice {
-                StdEvent::Novice(d)
+                StdEvent::Novice(d, sent(i))
             } else {
-                StdEvent::Expert(d)
+                StdEvent::Expert(d, sent(i))
             }
         };
         match sub {
             CmdSub::Array(s) => Box::pin(s.async_stream().map(move |r| match r {
-                Ok((m, _)) => wrap(a.from_array(&m)),
+                Ok((m, i)) => wrap(a.from_array(&m), &i),
                 Err(e) => StdEvent::Malformed(what, format!("{e:?}")),
             })),
             CmdSub::Twist(s) => Box::pin(s.async_stream().map(move |r| match r {
-                Ok((m, _)) => wrap(a.from_twist(&m)),
+                Ok((m, i)) => wrap(a.from_twist(&m), &i),
                 Err(e) => StdEvent::Malformed(what, format!("{e:?}")),
             })),
             CmdSub::Stamped(s) => Box::pin(s.async_stream().map(move |r| match r {
-                Ok((m, _)) => wrap(a.from_twist(&m.twist)),
+                Ok((m, i)) => wrap(a.from_twist(&m.twist), &i),
                 Err(e) => StdEvent::Malformed(what, format!("{e:?}")),
             })),
         }

@@ -688,10 +688,17 @@ mod tests {
             data: d,
             ..Float64MultiArray::default()
         };
-        assert_eq!(a.from_array(&m(vec![1.0, 2.0, 3.0])).unwrap(), [1.0, 2.0, 3.0]);
+        assert_eq!(
+            a.from_array(&m(vec![1.0, 2.0, 3.0])).unwrap(),
+            [1.0, 2.0, 3.0]
+        );
         assert!(matches!(
             a.from_array(&m(vec![1.0, 2.0])),
-            Err(AdapterError::WrongLength { got: 2, want: 3, .. })
+            Err(AdapterError::WrongLength {
+                got: 2,
+                want: 3,
+                ..
+            })
         ));
         assert_eq!(
             a.from_array(&m(vec![1.0, f64::INFINITY, 3.0]))

@@ -8,7 +8,8 @@
 //! timer`) the front opens step `k` (0, 1, ... in the episode) with the state as the
 //! observation, then:
 //! - `tick: state`: the first novice and expert commands that arrive after the state are the
-//!   step's (stamped `(episode, k)`); the arbiter waits for them as in bagger mode (timeouts,
+//!   step's (stamped `(episode, k)`), but not one sent before the state was (by the DDS
+//!   source timestamps: a late answer to the previous state); the arbiter waits for them as in bagger mode (timeouts,
 //!   `step_deadline_ms` in realtime) and the next state closes the step if it is still open;
 //! - `tick: timer`: the freshest novice and expert commands received within their timeouts
 //!   (`novice_timeout_ms`, `expert_timeout_ms`) are the step's, and it is decided at once; a
@@ -36,6 +37,8 @@ struct Open {
     /// Steps opened so far (the next step's number).
     steps: u32,
     episode_return: Option<f64>,
+    /// The source timestamp (ns) of the state that opened the last step.
+    opened_at: Option<i64>,
 }
 
 /// Counts of the front's own outputs (the arbiter counts the steps it decides).
@@ -47,8 +50,10 @@ pub struct FrontCounts {
     pub outside_episode: u64,
     /// Safe commands sent for an unusable or stale state.
     pub bad_state: u64,
-    /// Steps whose command went out as the safe one because of the lock.
+    /// Steps opened while the lock held.
     pub locked: u64,
+    /// Commands (tick state) sent before the open step's state: answers to an earlier state.
+    pub sent_before_state: u64,
 }
 
 /// A service's answer (std_srvs/Trigger's response).
@@ -119,11 +124,13 @@ impl StandardFront {
         node.set_lock(locked.then(|| node.safe_command()));
     }
 
-    /// A state message, adapted (`Err`: the adapter's reason).
+    /// A state message, adapted (`Err`: the adapter's reason); `sent`: its source timestamp
+    /// (ns), when DDS gave one.
     pub fn on_state(
         &mut self,
         node: &mut ArbiterNode,
         state: Result<Vec<f64>, AdapterError>,
+        sent: Option<i64>,
         now: Instant,
         out: &mut dyn Outputs,
     ) {
@@ -133,6 +140,9 @@ impl StandardFront {
                 if tick {
                     self.counts.ticks += 1;
                     self.step(node, v.clone(), now, out);
+                    if let Some(o) = self.open.as_mut() {
+                        o.opened_at = sent;
+                    }
                 }
                 self.latest_state = Some((v, now));
             }
@@ -176,11 +186,12 @@ impl StandardFront {
         &mut self,
         node: &mut ArbiterNode,
         data: Vec<f64>,
+        sent: Option<i64>,
         now: Instant,
         out: &mut dyn Outputs,
     ) {
         if self.cfg.tick == Tick::State {
-            if let Some(c) = self.stamp(node, &data, true) {
+            if let Some(c) = self.stamp(node, &data, sent, true) {
                 self.refresh(node, now);
                 node.on_novice(c, now, out);
             }
@@ -193,11 +204,12 @@ impl StandardFront {
         &mut self,
         node: &mut ArbiterNode,
         data: Vec<f64>,
+        sent: Option<i64>,
         now: Instant,
         out: &mut dyn Outputs,
     ) {
         if self.cfg.tick == Tick::State {
-            if let Some(c) = self.stamp(node, &data, false) {
+            if let Some(c) = self.stamp(node, &data, sent, false) {
                 self.refresh(node, now);
                 node.on_expert(c, now, out);
             }
@@ -262,10 +274,18 @@ impl StandardFront {
             };
         };
         let r = o.episode_return.unwrap_or(f64::NAN);
-        self.on_episode(node, event(EpisodeEvent::END, o.episode, r, o.steps), now, out);
+        self.on_episode(
+            node,
+            event(EpisodeEvent::END, o.episode, r, o.steps),
+            now,
+            out,
+        );
         Answer {
             success: true,
-            message: format!("episode {} ended after {} steps, return {r}", o.episode, o.steps),
+            message: format!(
+                "episode {} ended after {} steps, return {r}",
+                o.episode, o.steps
+            ),
         }
     }
 
@@ -292,6 +312,7 @@ impl StandardFront {
                     episode: ev.episode,
                     steps: 0,
                     episode_return: None,
+                    opened_at: None,
                 });
                 self.next_episode = self.next_episode.max(ev.episode.saturating_add(1));
                 self.last_return = None;
@@ -308,7 +329,13 @@ impl StandardFront {
     }
 
     /// Opens the next step with `state`; in timer mode also decides it.
-    fn step(&mut self, node: &mut ArbiterNode, state: Vec<f64>, now: Instant, out: &mut dyn Outputs) {
+    fn step(
+        &mut self,
+        node: &mut ArbiterNode,
+        state: Vec<f64>,
+        now: Instant,
+        out: &mut dyn Outputs,
+    ) {
         let Some(o) = self.open.as_mut() else {
             self.counts.outside_episode += 1;
             self.safe(node, out);
@@ -342,9 +369,21 @@ impl StandardFront {
     }
 
     /// `data` stamped for the step open now (tick state), if one is.
-    fn stamp(&self, node: &ArbiterNode, data: &[f64], novice: bool) -> Option<Command> {
+    fn stamp(
+        &mut self,
+        node: &ArbiterNode,
+        data: &[f64],
+        sent: Option<i64>,
+        novice: bool,
+    ) -> Option<Command> {
         let o = self.open?;
         let step = o.steps.checked_sub(1)?;
+        if let (Some(cmd), Some(state)) = (sent, o.opened_at) {
+            if cmd < state {
+                self.counts.sent_before_state += 1;
+                return None;
+            }
+        }
         let version = if novice {
             node.arbiter().model_version()
         } else {
