@@ -375,3 +375,26 @@ fn a_command_sent_before_the_state_does_not_answer_it() {
     assert_eq!(out.decisions.len(), 2);
     assert_eq!(out.commands[1].data, expert_action(1));
 }
+
+#[test]
+fn an_answer_taken_before_its_state_is_matched_to_it() {
+    let (mut n, mut f) = setup(&[], None);
+    let mut out = Captured::default();
+    let t0 = Instant::now();
+    f.start_episode(&mut n, t0, &mut out);
+    f.on_state(&mut n, Ok(state(0)), Some(1_000), t0, &mut out);
+    f.on_expert(&mut n, expert_action(0), Some(1_500), ms(t0, 1), &mut out);
+    // The expert's answer to state 1 (sent at 2100) is taken before state 1 (sent at 2000).
+    f.on_expert(&mut n, expert_action(1), Some(2_100), ms(t0, 2), &mut out);
+    assert_eq!(out.decisions.len(), 1, "step 0 is done; nothing waits");
+    f.on_state(&mut n, Ok(state(1)), Some(2_000), ms(t0, 3), &mut out);
+    assert_eq!(out.decisions.len(), 2, "decided as the state came");
+    assert_eq!(out.commands[1].data, expert_action(1));
+    assert!(out.decisions[1].query);
+    // An early command sent before the next state (a late answer) is not taken for it.
+    f.on_expert(&mut n, vec![0.9, 0.9], Some(2_500), ms(t0, 4), &mut out);
+    f.on_state(&mut n, Ok(state(2)), Some(3_000), ms(t0, 5), &mut out);
+    assert_eq!(out.decisions.len(), 2);
+    f.on_expert(&mut n, expert_action(2), Some(3_100), ms(t0, 6), &mut out);
+    assert_eq!(out.commands[2].data, expert_action(2));
+}

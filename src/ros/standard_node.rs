@@ -76,6 +76,9 @@ pub struct StandardFront {
     last_return: Option<f64>,
     counts: FrontCounts,
     frame_id: String,
+    /// Tick state: the last command that came while no step waited (data, sent).
+    early_novice: Option<(Vec<f64>, Option<i64>)>,
+    early_expert: Option<(Vec<f64>, Option<i64>)>,
 }
 
 impl StandardFront {
@@ -93,6 +96,8 @@ impl StandardFront {
             last_return: None,
             counts: FrontCounts::default(),
             frame_id: node.settings().frame_id.clone(),
+            early_novice: None,
+            early_expert: None,
         }
     }
 
@@ -139,10 +144,7 @@ impl StandardFront {
             Ok(v) => {
                 if tick {
                     self.counts.ticks += 1;
-                    self.step(node, v.clone(), now, out);
-                    if let Some(o) = self.open.as_mut() {
-                        o.opened_at = sent;
-                    }
+                    self.step(node, v.clone(), sent, now, out);
                 }
                 self.latest_state = Some((v, now));
             }
@@ -169,7 +171,7 @@ impl StandardFront {
             .filter(|(_, at)| now.saturating_duration_since(*at) <= self.cfg.state_timeout)
             .map(|(v, _)| v.clone());
         match fresh {
-            Some(v) => self.step(node, v, now, out),
+            Some(v) => self.step(node, v, None, now, out),
             None => {
                 if self.open.is_some() {
                     self.counts.bad_state += 1;
@@ -333,6 +335,7 @@ impl StandardFront {
         &mut self,
         node: &mut ArbiterNode,
         state: Vec<f64>,
+        sent: Option<i64>,
         now: Instant,
         out: &mut dyn Outputs,
     ) {
@@ -343,6 +346,7 @@ impl StandardFront {
         };
         let (episode, step) = (o.episode, o.steps);
         o.steps = o.steps.saturating_add(1);
+        o.opened_at = sent;
         self.refresh(node, now);
         if node.lock_active() {
             self.counts.locked += 1;
@@ -354,6 +358,29 @@ impl StandardFront {
             data: state,
         };
         node.on_observation(obs, now, out);
+        if self.cfg.tick == Tick::State {
+            // Answers to this state that were taken before it (DDS hands topics over in any
+            // order): sent after it, so they are its.
+            let version = node.arbiter().model_version();
+            for novice in [true, false] {
+                let early = if novice {
+                    self.early_novice.take()
+                } else {
+                    self.early_expert.take()
+                };
+                if let Some((d, Some(c))) = early {
+                    if sent.is_some_and(|s| c >= s) {
+                        let v = if novice { version } else { 0 };
+                        let cmd = command(episode, step, v, d);
+                        if novice {
+                            node.on_novice(cmd, now, out);
+                        } else {
+                            node.on_expert(cmd, now, out);
+                        }
+                    }
+                }
+            }
+        }
         if self.cfg.tick == Tick::Timer {
             let cfg = &node.settings().arbiter;
             let (nt, et) = (cfg.novice_timeout, cfg.expert_timeout);
@@ -377,10 +404,31 @@ impl StandardFront {
         novice: bool,
     ) -> Option<Command> {
         let o = self.open?;
-        let step = o.steps.checked_sub(1)?;
+        let open_step = o
+            .steps
+            .checked_sub(1)
+            .filter(|&k| node.arbiter().pending_step() == Some((o.episode, k)));
+        let Some(step) = open_step else {
+            // No step waits for a command: it may answer the next state, taken after it.
+            let keep = Some((data.to_vec(), sent));
+            if novice {
+                self.early_novice = keep;
+            } else {
+                self.early_expert = keep;
+            }
+            return None;
+        };
         if let (Some(cmd), Some(state)) = (sent, o.opened_at) {
             if cmd < state {
                 self.counts.sent_before_state += 1;
+                if self.counts.sent_before_state.is_power_of_two() {
+                    log::warn!(
+                        "{} command sent {:.3} ms before the state of step {step}: not its answer ({} so far)",
+                        if novice { "a novice" } else { "an expert" },
+                        (state - cmd) as f64 / 1e6,
+                        self.counts.sent_before_state
+                    );
+                }
                 return None;
             }
         }
