@@ -362,6 +362,7 @@ pub struct NoviceSide {
 }
 
 impl NoviceSide {
+    #[allow(clippy::too_many_arguments)]
     pub fn open(
         n: &mut Node,
         id: &NodeIdentity,
