@@ -24,6 +24,9 @@ Options:
                           on-demand: the arbiter asks it (expert/request) only where the gate
                           needs it (expert_mode:=on_demand)
   --expert-cost-ms MS     make each expert action cost MS of CPU time (a stand-in planner)
+  --io bagger|standard    standard: the robot side as ros2_control speaks (/joint_states,
+                          Float64MultiArray efforts, episodes by the arbiter's Trigger services;
+                          params config/ros2_control_example.yaml, Reacher only)
   --seed S                episode e is reset with seed S + e (default 0)
   --params FILE           arbiter params file (default config/<task>.yaml)
   --out DIR               run directory (default runs/<timestamp>)
@@ -48,6 +51,7 @@ VIDEO=""
 ISOLATE=1
 SETUP=1
 EXTRA=()
+IO=bagger
 ORIG_ARGS=("$@")
 while [[ $# -gt 0 ]]; do
     case "$1" in
@@ -56,6 +60,7 @@ while [[ $# -gt 0 ]]; do
         --realtime) MODE=realtime ;;
         --expert) EXPERT="${2:?--expert needs stream or on-demand}"; shift ;;
         --expert-cost-ms) EXPERT_COST="${2:?--expert-cost-ms needs a value}"; shift ;;
+        --io) IO="${2:?--io needs bagger or standard}"; shift ;;
         --seed) SEED="${2:?--seed needs a value}"; shift ;;
         --params) PARAMS="${2:?--params needs a file}"; shift ;;
         --out) OUT="${2:?--out needs a directory}"; shift ;;
@@ -71,6 +76,13 @@ while [[ $# -gt 0 ]]; do
 done
 case "$TASK" in reacher|hopper|pusher) ;; *) echo "demo.sh: --task must be reacher, hopper or pusher" >&2; exit 2 ;; esac
 case "$EXPERT" in stream|on-demand) ;; *) echo "demo.sh: --expert must be stream or on-demand" >&2; exit 2 ;; esac
+case "$IO" in bagger|standard) ;; *) echo "demo.sh: --io must be bagger or standard" >&2; exit 2 ;; esac
+if [[ "$IO" == standard && "$EXPERT" != stream ]]; then
+    echo "demo.sh: --io standard streams the expert (--expert on-demand is for --io bagger)" >&2; exit 2
+fi
+if [[ "$IO" == standard && "$TASK" != reacher && -z "$PARAMS" ]]; then
+    echo "demo.sh: --io standard ships a params file for reacher only; give --params FILE" >&2; exit 2
+fi
 [[ "$EPISODES" =~ ^[0-9]+$ && "$EPISODES" -gt 0 ]] || { echo "demo.sh: --episodes must be a positive integer" >&2; exit 2; }
 
 # Set-up needs the package registries, so it runs before entering the namespace.
@@ -82,11 +94,16 @@ if [[ $ISOLATE -eq 1 ]]; then
 fi
 
 PY="$ROOT/.venv/bin/python"
+# This checkout's sim_bridge, whichever checkout the venv's editable install points to.
+export PYTHONPATH="$ROOT/sim_bridge${PYTHONPATH:+:$PYTHONPATH}"
 BAGGER="$ROOT/target/release/bagger"
 [[ -x "$PY" ]] || { echo "demo.sh: $PY missing: run launch_scripts/setup.sh" >&2; exit 1; }
 [[ -x "$BAGGER" ]] || { echo "demo.sh: $BAGGER missing: run launch_scripts/setup.sh" >&2; exit 1; }
 "$PY" -c 'import bagger_msgs.msg, sim_bridge' 2>/dev/null \
     || { echo "demo.sh: bagger_msgs / sim_bridge not importable: run launch_scripts/setup.sh" >&2; exit 1; }
+if [[ "$IO" == standard ]]; then
+    [[ -n "$PARAMS" ]] || PARAMS="$ROOT/config/ros2_control_example.yaml"
+fi
 [[ -n "$PARAMS" ]] || PARAMS="$ROOT/config/$TASK.yaml"
 [[ -f "$PARAMS" ]] || { echo "demo.sh: params file $PARAMS not found" >&2; exit 1; }
 
@@ -132,12 +149,19 @@ spawn() { # NAME CMD... : start CMD in the background, its output in $OUT/NAME.l
 
 ROS=(--ros-args --params-file "$PARAMS" -p "mode:=$MODE" -p "seed:=$SEED"
      -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM" -p "expert_mode:=${EXPERT//-/_}")
-echo "[demo] $TASK, $EPISODES episodes, $MODE, expert $EXPERT; run directory $OUT"
+# io standard: the state is the joint state (obs_dim from the params file), not the task's observation.
+[[ "$IO" == standard ]] && ROS=(--ros-args --params-file "$PARAMS" -p "mode:=$MODE" -p "seed:=$SEED"
+     -p "act_dim:=$ACT_DIM" -p "expert_mode:=${EXPERT//-/_}")
+echo "[demo] $TASK, $EPISODES episodes, $MODE, io $IO, expert $EXPERT; run directory $OUT"
 
 start_nodes() {
     spawn arbiter "$BAGGER" arbiter --record-dir "$OUT/record" "${ROS[@]}" "${EXTRA[@]}"
     spawn novice "$BAGGER" novice --ros-args --params-file "$PARAMS"
-    spawn expert "$PY" -m sim_bridge expert --task "$TASK" --mode "$EXPERT" --cost-ms "$EXPERT_COST"
+    if [[ "$IO" == standard ]]; then
+        spawn expert "$PY" -m sim_bridge expert --task "$TASK" --io standard
+    else
+        spawn expert "$PY" -m sim_bridge expert --task "$TASK" --mode "$EXPERT" --cost-ms "$EXPERT_COST"
+    fi
 }
 
 # Waits until the arbiter is up (or has died: reported at the end); prints how its start went.
@@ -167,7 +191,7 @@ wait_for_arbiter
 export STARTUP_NOTE
 
 SIM=("$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode "$MODE" --seed "$SEED"
-     --csv "$OUT/metrics.csv")
+     --csv "$OUT/metrics.csv" --io "$IO")
 # On demand the expert does not subscribe to observations (arbiter and novice do), and the
 # arbiter -> expert request link must be up.
 [[ "$EXPERT" == on-demand ]] && SIM+=(--subscribers 2

@@ -90,6 +90,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--video-episodes", type=_episodes_list, default=(),
                    help="comma-separated episode numbers to render (with --video-dir)")
     s.add_argument("--node-name", default="sim_bridge")
+    s.add_argument("--io", choices=["bagger", "standard"], default="bagger",
+                   help="bagger: bagger_msgs with (episode, step); standard: /joint_states (JointState) "
+                   "out, Float64MultiArray efforts in on /forward_effort_controller/commands, episodes "
+                   "by the arbiter's ~/start_episode and ~/end_episode services (default bagger)")
+    s.add_argument("--arbiter", default="bagger_arbiter",
+                   help="io standard: the arbiter's node name (its services, default bagger_arbiter)")
 
     e = sub.add_parser("expert", help="run the task's expert as a ROS 2 node (expert/command)")
     e.add_argument("--task", choices=sorted(TASKS), default="reacher")
@@ -100,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--cost-ms", type=float, default=0.0,
                    help="make each action cost this much CPU time (a stand-in for a planner: "
                    "the expert probes its own sensitivity; the action is unchanged)")
+
+    e.add_argument("--io", choices=["bagger", "standard"], default="bagger",
+                   help="standard: /joint_states in, Float64MultiArray out on expert/commands (default bagger)")
 
     t = sub.add_parser("teleop", help="a person as the expert: sensor_msgs/Joy on joy -> expert/command "
                        "(teleop_twist_joy's conventions; each flag is also a ROS parameter of the same "
@@ -166,18 +175,27 @@ def _sim(args: argparse.Namespace, ros_args: list[str]) -> int:
     from .ros_common import Stop, ros_node
     from .tasks import make_task
 
+    wait_topics = args.wait_topics
+    if args.io == "standard" and wait_topics == "expert/command,novice/command":
+        wait_topics = "expert/commands,novice/commands"
     cfg = BridgeConfig(
         episodes=args.episodes, mode=args.mode, seed=args.seed, first_episode=args.first_episode,
         rate_hz=args.rate, subscribers=args.subscribers,
         settle_s=args.settle,
-        wait_topics=tuple(t for t in args.wait_topics.split(",") if t.strip()), startup_timeout_s=args.startup_timeout,
+        wait_topics=tuple(t for t in wait_topics.split(",") if t.strip()), startup_timeout_s=args.startup_timeout,
         step_timeout_s=args.step_timeout, episode_timeout_s=args.episode_timeout, csv_path=args.csv,
         video_dir=args.video_dir, video_episodes=args.video_episodes,
     )
     task = make_task(args.task)
     try:
         with ros_node(args.node_name, ros_args) as (node, _):
-            bridge = SimBridge(node, task, cfg)
+            bridge: SimBridge
+            if args.io == "standard":
+                from .standard_io import StandardSimBridge
+
+                bridge = StandardSimBridge(node, task, cfg, arbiter=args.arbiter)
+            else:
+                bridge = SimBridge(node, task, cfg)
             try:
                 results = bridge.run()
             finally:
@@ -196,13 +214,21 @@ def _expert(args: argparse.Namespace, ros_args: list[str]) -> int:
     from .ros_common import Stop, ros_node
     from .tasks import make_task
 
+    if args.io == "standard" and (args.mode != "stream" or args.cost_ms):
+        print("sim_bridge expert: --io standard streams (no --mode on-demand, no --cost-ms)", file=sys.stderr)
+        return 2
     task = make_task(args.task)
     expert = make_expert(args.task)
     try:
         with ros_node(args.node_name, ros_args) as (node, _):
-            en = ExpertNode(node, expert, task.obs_dim, mode=args.mode, cost_ms=args.cost_ms)
+            if args.io == "standard":
+                from .standard_io import StandardExpertNode
+
+                en: ExpertNode | StandardExpertNode = StandardExpertNode(node, expert, task)
+            else:
+                en = ExpertNode(node, expert, task.obs_dim, mode=args.mode, cost_ms=args.cost_ms)
             logging.getLogger("sim_bridge.expert").info(
-                "expert %s up (%s, cost %.1f ms)", expert.name, args.mode, args.cost_ms
+                "expert %s up (io %s, %s, cost %.1f ms)", expert.name, args.io, args.mode, args.cost_ms
             )
             while True:
                 time.sleep(0.5)

@@ -54,7 +54,7 @@ pub fn param_specs() -> Vec<ParamSpec> {
         elem: Range::finite(),
     };
     let timeout = Range::above(0.0, MAX_MS);
-    vec![
+    let mut specs = vec![
         ParamSpec {
             runtime: true,
             ..s(
@@ -330,7 +330,10 @@ pub fn param_specs() -> Vec<ParamSpec> {
             count(0.0, 100.0),
             "train psi on K-fold out-of-fold novice errors (0 or 1: in-sample errors, as the paper)",
         ),
-    ]
+    ];
+    // The standard interfaces (io: standard; README, "Next to ros2_control").
+    specs.extend(super::standard_io::param_specs(true));
+    specs
 }
 
 /// A value error naming `name` (one parameter, or several joined by `, `).
@@ -376,6 +379,8 @@ pub struct Settings {
     pub expert_mode: ExpertMode,
     /// `novice: in_process`: the arbiter computes the novice's command itself.
     pub novice_in_process: bool,
+    /// The standard interfaces (`io`, topics, tick, lock); used when `io` is standard.
+    pub standard: super::standard_io::StandardConfig,
 }
 
 /// A duration parameter in ms (already range-checked; checked again, never a panic).
@@ -519,6 +524,7 @@ impl Settings {
             startup_wait: millis(p, "startup_wait_ms")?,
             expert_mode,
             novice_in_process: p.string("novice")? == "in_process",
+            standard: super::standard_io::StandardConfig::from_params(p, obs_dim, act_dim)?,
         })
     }
 }
@@ -661,7 +667,7 @@ mod tests {
 
     #[test]
     fn shipped_configs_load_with_every_key_known() {
-        for task in ["reacher", "hopper"] {
+        for task in ["reacher", "hopper", "ros2_control_example"] {
             let (p, s) = load(&[config(task)]).unwrap();
             assert!(p.ignored.is_empty(), "{task}: unknown keys {:?}", p.ignored);
             assert!(s.learner.novelty.enabled(), "{task}: novelty prior on");
