@@ -1,51 +1,20 @@
 //! `novice: in_process` and the per-step timing of the arbiter node, driven without DDS as in
 //! `tests/arbiter_node.rs`: synthetic events in, the outputs collected; training is real.
 
+mod common;
+use common::Captured;
+
 use std::time::{Duration, Instant};
 
 use bagger::core::policy::NovicePolicy;
-use bagger::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, Handover,
-    Header, Observation, PolicyUpdate, Source,
-};
-use bagger::ros::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob};
+use bagger::msgs::{Command, Decision, EpisodeEvent, Header, Observation, Source};
+use bagger::ros::arbiter_node::{ArbiterNode, NodeInit};
 use bagger::ros::arbiter_params::{param_specs, Settings};
 use bagger::ros::args::ParamSource;
 use bagger::ros::params::ParamSet;
 use bagger::ros::recorder::RecorderTopics;
 
 const OBS: usize = 10;
-
-#[derive(Default)]
-struct Captured {
-    commands: Vec<Command>,
-    decisions: Vec<Decision>,
-    policies: Vec<PolicyUpdate>,
-    diagnostics: Vec<DiagnosticArray>,
-    jobs: Vec<TrainJob>,
-}
-
-impl Outputs for Captured {
-    fn command(&mut self, c: Command) {
-        self.commands.push(c);
-    }
-    fn decision(&mut self, d: Decision) {
-        self.decisions.push(d);
-    }
-    fn status(&mut self, _: ArbiterStatus) {}
-    fn policy(&mut self, p: PolicyUpdate) {
-        self.policies.push(p);
-    }
-    fn diagnostics(&mut self, d: DiagnosticArray) {
-        self.diagnostics.push(d);
-    }
-    fn train(&mut self, job: TrainJob) {
-        self.jobs.push(job);
-    }
-    // Streamed expert: no requests; who is in control is checked in tests/expert_on_demand.rs.
-    fn expert_request(&mut self, _: ExpertRequest) {}
-    fn handover(&mut self, _: Handover) {}
-}
 
 fn node(overrides: &[(&str, &str)]) -> ArbiterNode {
     let sources: Vec<ParamSource> = overrides

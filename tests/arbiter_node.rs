@@ -5,15 +5,17 @@
 //! Each fault of the reliability issue has a test here; `tests/python/test_arbiter_faults.py`
 //! injects the same faults into the real loop through DDS.
 
+mod common;
+use common::Captured;
+
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use bagger::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, DiagnosticStatus, EpisodeEvent,
-    ExpertRequest, Handover, Header, Observation, PolicyUpdate, Source,
+    Command, Decision, DiagnosticStatus, EpisodeEvent, Handover, Header, Observation, Source,
 };
 use bagger::record::{read_queries, resume, Resume};
-use bagger::ros::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob};
+use bagger::ros::arbiter_node::{ArbiterNode, NodeInit};
 use bagger::ros::arbiter_params::{param_specs, Settings};
 use bagger::ros::args::ParamSource;
 use bagger::ros::diagnostics::RecordingState;
@@ -22,50 +24,6 @@ use bagger::ros::recorder::RecorderTopics;
 
 const OBS: usize = 10;
 const ACT: usize = 2;
-
-/// What the node handed out, in order.
-#[derive(Default)]
-struct Captured {
-    commands: Vec<Command>,
-    decisions: Vec<Decision>,
-    statuses: Vec<ArbiterStatus>,
-    policies: Vec<PolicyUpdate>,
-    diagnostics: Vec<DiagnosticArray>,
-    jobs: Vec<TrainJob>,
-    requests: Vec<ExpertRequest>,
-    handovers: Vec<Handover>,
-    /// Command and decision (episode, step, kind) in the order they were handed out.
-    order: Vec<(u32, u32, &'static str)>,
-}
-
-impl Outputs for Captured {
-    fn command(&mut self, c: Command) {
-        self.order.push((c.episode, c.step, "command"));
-        self.commands.push(c);
-    }
-    fn decision(&mut self, d: Decision) {
-        self.order.push((d.episode, d.step, "decision"));
-        self.decisions.push(d);
-    }
-    fn status(&mut self, s: ArbiterStatus) {
-        self.statuses.push(s);
-    }
-    fn policy(&mut self, p: PolicyUpdate) {
-        self.policies.push(p);
-    }
-    fn diagnostics(&mut self, d: DiagnosticArray) {
-        self.diagnostics.push(d);
-    }
-    fn train(&mut self, job: TrainJob) {
-        self.jobs.push(job);
-    }
-    fn expert_request(&mut self, r: ExpertRequest) {
-        self.requests.push(r);
-    }
-    fn handover(&mut self, h: Handover) {
-        self.handovers.push(h);
-    }
-}
 
 fn settings(overrides: &[(&str, &str)]) -> Settings {
     let sources: Vec<ParamSource> = overrides

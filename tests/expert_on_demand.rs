@@ -5,49 +5,21 @@
 //!
 //! Training is real (the node's retrains run), so is the novice (the trained model's policy).
 
+mod common;
+use common::Captured;
+
 use std::time::{Duration, Instant};
 
 use bagger::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, Handover,
-    Header, Observation, PolicyUpdate, Source,
+    Command, Decision, EpisodeEvent, ExpertRequest, Handover, Header, Observation, Source,
 };
-use bagger::ros::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob};
+use bagger::ros::arbiter_node::{ArbiterNode, NodeInit};
 use bagger::ros::arbiter_params::{param_specs, Settings};
 use bagger::ros::args::ParamSource;
 use bagger::ros::params::ParamSet;
 use bagger::ros::recorder::RecorderTopics;
 
 const OBS: usize = 10;
-
-#[derive(Default)]
-struct Captured {
-    commands: Vec<Command>,
-    decisions: Vec<Decision>,
-    jobs: Vec<TrainJob>,
-    requests: Vec<ExpertRequest>,
-    handovers: Vec<Handover>,
-}
-
-impl Outputs for Captured {
-    fn command(&mut self, c: Command) {
-        self.commands.push(c);
-    }
-    fn decision(&mut self, d: Decision) {
-        self.decisions.push(d);
-    }
-    fn status(&mut self, _: ArbiterStatus) {}
-    fn policy(&mut self, _: PolicyUpdate) {}
-    fn diagnostics(&mut self, _: DiagnosticArray) {}
-    fn train(&mut self, job: TrainJob) {
-        self.jobs.push(job);
-    }
-    fn expert_request(&mut self, r: ExpertRequest) {
-        self.requests.push(r);
-    }
-    fn handover(&mut self, h: Handover) {
-        self.handovers.push(h);
-    }
-}
 
 fn settings(overrides: &[(&str, &str)]) -> Settings {
     let sources: Vec<ParamSource> = overrides

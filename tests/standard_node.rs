@@ -3,14 +3,15 @@
 //! command per tick, the freshest commands in timer mode, the lock, episodes framed by the
 //! Trigger services and by the `episode` topic.
 
+mod common;
+use common::Captured;
+
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use bagger::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, Header, PolicyUpdate, Source,
-};
+use bagger::msgs::{EpisodeEvent, Header, Source};
 use bagger::record::read_queries;
-use bagger::ros::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob};
+use bagger::ros::arbiter_node::{ArbiterNode, NodeInit};
 use bagger::ros::arbiter_params::{param_specs, Settings};
 use bagger::ros::args::ParamSource;
 use bagger::ros::params::ParamSet;
@@ -19,31 +20,6 @@ use bagger::ros::standard_io::AdapterError;
 use bagger::ros::standard_node::StandardFront;
 
 const OBS: usize = 8;
-
-#[derive(Default)]
-struct Captured {
-    commands: Vec<Command>,
-    decisions: Vec<Decision>,
-    statuses: Vec<ArbiterStatus>,
-    jobs: Vec<TrainJob>,
-}
-
-impl Outputs for Captured {
-    fn command(&mut self, c: Command) {
-        self.commands.push(c);
-    }
-    fn decision(&mut self, d: Decision) {
-        self.decisions.push(d);
-    }
-    fn status(&mut self, s: ArbiterStatus) {
-        self.statuses.push(s);
-    }
-    fn policy(&mut self, _: PolicyUpdate) {}
-    fn diagnostics(&mut self, _: DiagnosticArray) {}
-    fn train(&mut self, job: TrainJob) {
-        self.jobs.push(job);
-    }
-}
 
 fn settings(overrides: &[(&str, &str)]) -> Settings {
     let mut all = vec![
