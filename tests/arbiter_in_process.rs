@@ -2,39 +2,19 @@
 //! `tests/arbiter_node.rs`: synthetic events in, the outputs collected; training is real.
 
 mod common;
-use common::Captured;
+use common::{event, settings, Captured};
+
+fn node(overrides: &[(&str, &str)]) -> ArbiterNode {
+    common::node(settings(overrides), None, None)
+}
 
 use std::time::{Duration, Instant};
 
 use bagger::core::policy::NovicePolicy;
 use bagger::msgs::{Command, Decision, EpisodeEvent, Header, Observation, Source};
-use bagger::ros::arbiter_node::{ArbiterNode, NodeInit};
-use bagger::ros::arbiter_params::{param_specs, Settings};
-use bagger::ros::args::ParamSource;
-use bagger::ros::params::ParamSet;
-use bagger::ros::recorder::RecorderTopics;
+use bagger::ros::arbiter_node::ArbiterNode;
 
 const OBS: usize = 10;
-
-fn node(overrides: &[(&str, &str)]) -> ArbiterNode {
-    let sources: Vec<ParamSource> = overrides
-        .iter()
-        .map(|(n, v)| ParamSource::Override {
-            name: (*n).into(),
-            value: (*v).into(),
-        })
-        .collect();
-    let p = ParamSet::load(&param_specs(), &sources, "/bagger_arbiter").unwrap();
-    ArbiterNode::new(NodeInit {
-        settings: Settings::from_params(&p).unwrap(),
-        fqn: "/bagger_arbiter".into(),
-        topics: RecorderTopics::in_namespace("/"),
-        record_dir: None,
-        resume: None,
-        model: None,
-    })
-    .unwrap()
-}
 
 fn state(k: u32) -> Vec<f64> {
     (0..OBS)
@@ -62,16 +42,6 @@ fn expert(e: u32, k: u32) -> Command {
             (0.8 * s[0]).clamp(-1.0, 1.0),
             (-0.5 * s[1]).clamp(-1.0, 1.0),
         ],
-    }
-}
-
-fn event(kind: u8, e: u32, length: u32) -> EpisodeEvent {
-    EpisodeEvent {
-        header: Header::now("sim"),
-        kind,
-        episode: e,
-        episode_return: -1.0,
-        length,
     }
 }
 

@@ -6,74 +6,17 @@
 //! injects the same faults into the real loop through DDS.
 
 mod common;
-use common::Captured;
+use common::{event, expert_action, node, obs, settings, state, Captured};
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use bagger::msgs::{
-    Command, Decision, DiagnosticStatus, EpisodeEvent, Handover, Header, Observation, Source,
-};
-use bagger::record::{read_queries, resume, Resume};
-use bagger::ros::arbiter_node::{ArbiterNode, NodeInit};
-use bagger::ros::arbiter_params::{param_specs, Settings};
-use bagger::ros::args::ParamSource;
+use bagger::msgs::{Command, Decision, DiagnosticStatus, EpisodeEvent, Handover, Header, Source};
+use bagger::record::{read_queries, resume};
+use bagger::ros::arbiter_node::ArbiterNode;
 use bagger::ros::diagnostics::RecordingState;
-use bagger::ros::params::ParamSet;
-use bagger::ros::recorder::RecorderTopics;
 
-const OBS: usize = 10;
 const ACT: usize = 2;
-
-fn settings(overrides: &[(&str, &str)]) -> Settings {
-    let sources: Vec<ParamSource> = overrides
-        .iter()
-        .map(|(n, v)| ParamSource::Override {
-            name: (*n).into(),
-            value: (*v).into(),
-        })
-        .collect();
-    let p = ParamSet::load(&param_specs(), &sources, "/bagger_arbiter").unwrap();
-    Settings::from_params(&p).unwrap()
-}
-
-fn topics() -> RecorderTopics {
-    RecorderTopics::in_namespace("/")
-}
-
-fn node(s: Settings, record_dir: Option<&Path>, resume: Option<Resume>) -> ArbiterNode {
-    ArbiterNode::new(NodeInit {
-        settings: s,
-        fqn: "/bagger_arbiter".into(),
-        topics: topics(),
-        record_dir: record_dir.map(Path::to_path_buf),
-        resume,
-        model: None,
-    })
-    .unwrap()
-}
-
-fn state(e: u32, k: u32) -> Vec<f64> {
-    (0..OBS)
-        .map(|i| ((f64::from(e) * 31.0 + f64::from(k) * 7.0 + i as f64) * 0.37).sin())
-        .collect()
-}
-
-fn expert_action(s: &[f64]) -> Vec<f64> {
-    vec![
-        (0.8 * s[0]).clamp(-1.0, 1.0),
-        (-0.5 * s[1]).clamp(-1.0, 1.0),
-    ]
-}
-
-fn obs(e: u32, k: u32) -> Observation {
-    Observation {
-        header: Header::now("sim"),
-        episode: e,
-        step: k,
-        data: state(e, k),
-    }
-}
 
 fn expert(e: u32, k: u32) -> Command {
     Command {
@@ -82,16 +25,6 @@ fn expert(e: u32, k: u32) -> Command {
         step: k,
         model_version: 0,
         data: expert_action(&state(e, k)),
-    }
-}
-
-fn event(kind: u8, e: u32, length: u32) -> EpisodeEvent {
-    EpisodeEvent {
-        header: Header::now("sim"),
-        kind,
-        episode: e,
-        episode_return: -1.0,
-        length,
     }
 }
 

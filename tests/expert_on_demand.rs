@@ -6,67 +6,17 @@
 //! Training is real (the node's retrains run), so is the novice (the trained model's policy).
 
 mod common;
-use common::Captured;
+use common::{event, expert_action, obs, settings, state, Captured};
+
+fn node(s: Settings) -> ArbiterNode {
+    common::node(s, None, None)
+}
 
 use std::time::{Duration, Instant};
 
-use bagger::msgs::{
-    Command, Decision, EpisodeEvent, ExpertRequest, Handover, Header, Observation, Source,
-};
-use bagger::ros::arbiter_node::{ArbiterNode, NodeInit};
-use bagger::ros::arbiter_params::{param_specs, Settings};
-use bagger::ros::args::ParamSource;
-use bagger::ros::params::ParamSet;
-use bagger::ros::recorder::RecorderTopics;
-
-const OBS: usize = 10;
-
-fn settings(overrides: &[(&str, &str)]) -> Settings {
-    let sources: Vec<ParamSource> = overrides
-        .iter()
-        .map(|(n, v)| ParamSource::Override {
-            name: (*n).into(),
-            value: (*v).into(),
-        })
-        .collect();
-    let p = ParamSet::load(&param_specs(), &sources, "/bagger_arbiter").unwrap();
-    Settings::from_params(&p).unwrap()
-}
-
-fn node(s: Settings) -> ArbiterNode {
-    ArbiterNode::new(NodeInit {
-        settings: s,
-        fqn: "/bagger_arbiter".into(),
-        topics: RecorderTopics::in_namespace("/"),
-        record_dir: None,
-        resume: None,
-        model: None,
-    })
-    .unwrap()
-}
-
-fn state(e: u32, k: u32) -> Vec<f64> {
-    (0..OBS)
-        .map(|i| ((f64::from(e) * 31.0 + f64::from(k) * 7.0 + i as f64) * 0.37).sin())
-        .collect()
-}
-
-/// The expert: a fixed map of the state (what the sim's expert answers, whoever asks).
-fn expert_action(s: &[f64]) -> Vec<f64> {
-    vec![
-        (0.8 * s[0]).clamp(-1.0, 1.0),
-        (-0.5 * s[1]).clamp(-1.0, 1.0),
-    ]
-}
-
-fn obs(e: u32, k: u32) -> Observation {
-    Observation {
-        header: Header::now("sim"),
-        episode: e,
-        step: k,
-        data: state(e, k),
-    }
-}
+use bagger::msgs::{Command, Decision, EpisodeEvent, ExpertRequest, Handover, Header, Source};
+use bagger::ros::arbiter_node::ArbiterNode;
+use bagger::ros::arbiter_params::Settings;
 
 fn command(e: u32, k: u32, model_version: u64, data: Vec<f64>) -> Command {
     Command {
@@ -75,16 +25,6 @@ fn command(e: u32, k: u32, model_version: u64, data: Vec<f64>) -> Command {
         step: k,
         model_version,
         data,
-    }
-}
-
-fn event(kind: u8, e: u32, length: u32) -> EpisodeEvent {
-    EpisodeEvent {
-        header: Header::now("sim"),
-        kind,
-        episode: e,
-        episode_return: -1.0,
-        length,
     }
 }
 

@@ -11,11 +11,10 @@ use std::time::{Duration, Instant};
 
 use bagger::msgs::{EpisodeEvent, Header, Source};
 use bagger::record::read_queries;
-use bagger::ros::arbiter_node::{ArbiterNode, NodeInit};
+use bagger::ros::arbiter_node::ArbiterNode;
 use bagger::ros::arbiter_params::{param_specs, Settings};
 use bagger::ros::args::ParamSource;
 use bagger::ros::params::ParamSet;
-use bagger::ros::recorder::RecorderTopics;
 use bagger::ros::standard_io::AdapterError;
 use bagger::ros::standard_node::StandardFront;
 
@@ -28,29 +27,13 @@ fn settings(overrides: &[(&str, &str)]) -> Settings {
         ("state_joints", "[joint0, joint1, target_x, target_y]"),
     ];
     all.extend_from_slice(overrides);
-    let sources: Vec<ParamSource> = all
-        .iter()
-        .map(|(n, v)| ParamSource::Override {
-            name: (*n).into(),
-            value: (*v).into(),
-        })
-        .collect();
-    let p = ParamSet::load(&param_specs(), &sources, "/bagger_arbiter").unwrap();
-    Settings::from_params(&p).unwrap()
+    common::settings(&all)
 }
 
 fn setup(overrides: &[(&str, &str)], record: Option<&Path>) -> (ArbiterNode, StandardFront) {
     let s = settings(overrides);
     let cfg = s.standard.clone();
-    let node = ArbiterNode::new(NodeInit {
-        settings: s,
-        fqn: "/bagger_arbiter".into(),
-        topics: RecorderTopics::in_namespace("/"),
-        record_dir: record.map(Path::to_path_buf),
-        resume: None,
-        model: None,
-    })
-    .unwrap();
+    let node = common::node(s, record, None);
     let front = StandardFront::new(cfg, &node);
     (node, front)
 }

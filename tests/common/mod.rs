@@ -1,11 +1,23 @@
 //! What the tests' ArbiterNode handed out: one `Outputs` that keeps every output, shared by
-//! the DDS-free node tests (each test file uses the fields it checks).
+//! the DDS-free node tests (each test file uses the fields it checks), and the synthetic
+//! settings, states and events they feed it.
 #![allow(dead_code)]
 
+use std::path::Path;
+
 use bagger::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, ExpertRequest, Handover, PolicyUpdate,
+    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, Handover,
+    Header, Observation, PolicyUpdate,
 };
-use bagger::ros::arbiter_node::{Outputs, TrainJob};
+use bagger::record::Resume;
+use bagger::ros::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob};
+use bagger::ros::arbiter_params::{param_specs, Settings};
+use bagger::ros::args::ParamSource;
+use bagger::ros::params::ParamSet;
+use bagger::ros::recorder::RecorderTopics;
+
+/// The state size of the synthetic observations ([`state`]).
+pub const OBS: usize = 10;
 
 /// What the node handed out, in order.
 #[derive(Default)]
@@ -48,5 +60,65 @@ impl Outputs for Captured {
     }
     fn handover(&mut self, h: Handover) {
         self.handovers.push(h);
+    }
+}
+
+pub fn settings(overrides: &[(&str, &str)]) -> Settings {
+    let sources: Vec<ParamSource> = overrides
+        .iter()
+        .map(|(n, v)| ParamSource::Override {
+            name: (*n).into(),
+            value: (*v).into(),
+        })
+        .collect();
+    let p = ParamSet::load(&param_specs(), &sources, "/bagger_arbiter").unwrap();
+    Settings::from_params(&p).unwrap()
+}
+
+pub fn topics() -> RecorderTopics {
+    RecorderTopics::in_namespace("/")
+}
+
+pub fn node(s: Settings, record_dir: Option<&Path>, resume: Option<Resume>) -> ArbiterNode {
+    ArbiterNode::new(NodeInit {
+        settings: s,
+        fqn: "/bagger_arbiter".into(),
+        topics: topics(),
+        record_dir: record_dir.map(Path::to_path_buf),
+        resume,
+        model: None,
+    })
+    .unwrap()
+}
+
+pub fn state(e: u32, k: u32) -> Vec<f64> {
+    (0..OBS)
+        .map(|i| ((f64::from(e) * 31.0 + f64::from(k) * 7.0 + i as f64) * 0.37).sin())
+        .collect()
+}
+
+pub fn expert_action(s: &[f64]) -> Vec<f64> {
+    vec![
+        (0.8 * s[0]).clamp(-1.0, 1.0),
+        (-0.5 * s[1]).clamp(-1.0, 1.0),
+    ]
+}
+
+pub fn obs(e: u32, k: u32) -> Observation {
+    Observation {
+        header: Header::now("sim"),
+        episode: e,
+        step: k,
+        data: state(e, k),
+    }
+}
+
+pub fn event(kind: u8, e: u32, length: u32) -> EpisodeEvent {
+    EpisodeEvent {
+        header: Header::now("sim"),
+        kind,
+        episode: e,
+        episode_return: -1.0,
+        length,
     }
 }
