@@ -16,10 +16,10 @@ pub mod in_process_novice;
 pub mod novice_node;
 pub mod params;
 pub mod recorder;
-pub mod step_timing;
 pub mod standard_dds;
 pub mod standard_io;
 pub mod standard_node;
+pub mod step_timing;
 
 use ros2_client::{
     Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
