@@ -126,7 +126,10 @@ def loop(isolated_dds, tmp_path: Path):
 
 def test_three_reacher_episodes_in_io_standard(loop) -> None:
     tmp, record, listener = loop
-    rc, csv = run_sim(tmp, NS, EPISODES, "--io", "standard", "--first-episode", "0", task="reacher")
+    # subscribers=4: the sim also waits for this test's listener of /joint_states (it saw 0 of
+    # 150 states once, the run over before its reader matched).
+    rc, csv = run_sim(tmp, NS, EPISODES, "--io", "standard", "--first-episode", "0", task="reacher",
+                      subscribers=4)
     assert rc == 0, "the sim failed\n" + logs(tmp)
     time.sleep(1.0)  # the last commands and decisions on their way to the listener
     rows = read_metrics(csv)
