@@ -156,11 +156,13 @@ def test_teleop_expert_through_the_on_demand_arbiter(tmp_path: Path, isolated_dd
         if not expert_matched(tmp_path / "arbiter.log", timeout_s=60.0):
             print("[teleop] the arbiter announced without matching the teleop node's publisher")
         assert wait_for_line(teleop_log, "deadman held"), logs(tmp_path)
-        rc, _ = run_sim(tmp_path, ns, 1, *sim_args, name="sim_held")
+        # The episodes named: a second sim that read the arbiter's status before episode 0's END
+        # reached it would start at episode 0 again (seen on CI: 100 decisions in episode 0).
+        rc, _ = run_sim(tmp_path, ns, 1, *sim_args, "--first-episode", "0", name="sim_held")
         assert rc == 0, logs(tmp_path)
         joy.held = False
         assert wait_for_line(teleop_log, "deadman released"), logs(tmp_path)
-        rc, _ = run_sim(tmp_path, ns, 1, *sim_args, name="sim_released")
+        rc, _ = run_sim(tmp_path, ns, 1, *sim_args, "--first-episode", "1", name="sim_released")
         assert rc == 0, logs(tmp_path)
         time.sleep(1.0)  # the last messages to the listener
         with listener._lock:
@@ -214,7 +216,7 @@ def test_teleop_expert_streams_one_command_per_observation(tmp_path: Path, isola
         if not expert_matched(tmp_path / "arbiter.log", timeout_s=60.0):
             print("[teleop] the arbiter announced without matching the teleop node's publisher")
         assert wait_for_line(tmp_path / "teleop.log", "deadman held"), logs(tmp_path)
-        rc, _ = run_sim(tmp_path, ns, 1)
+        rc, _ = run_sim(tmp_path, ns, 1, "--first-episode", "0")
         assert rc == 0, logs(tmp_path)
         time.sleep(1.0)
         with listener._lock:
