@@ -100,8 +100,17 @@ class StandardSimBridge(SimBridge):
         self.sub_cmd = node.create_subscription(
             Float64MultiArray, COMMAND_TOPIC, self._on_std_command, QOS_COMMAND
         )
+        # The expert's unstamped commands, counted for the episode running (metrics' expert_calls).
+        self.sub_std_expert = node.create_subscription(
+            Float64MultiArray, EXPERT_TOPIC, self._on_std_expert, QOS_COMMAND
+        )
         self.cli_start = node.create_client(Trigger, f"{self._arbiter}/start_episode")
         self.cli_end = node.create_client(Trigger, f"{self._arbiter}/end_episode")
+
+    def _on_std_expert(self, msg: Float64MultiArray) -> None:
+        with self._cv:
+            if self._current is not None:
+                self._counts[self._current[0]].expert_calls += 1
 
     def _on_std_command(self, msg: Float64MultiArray) -> None:
         data = np.asarray(msg.data, dtype=np.float64)
