@@ -192,13 +192,7 @@ impl StandardFront {
         now: Instant,
         out: &mut dyn Outputs,
     ) {
-        if self.cfg.tick == Tick::State {
-            if let Some(c) = self.stamp(node, &data, sent, true) {
-                self.refresh(node, now);
-                node.on_novice(c, now, out);
-            }
-        }
-        self.novice = Some((data, now));
+        self.on_command(node, data, sent, now, out, true);
     }
 
     /// An expert command (its numbers).
@@ -210,13 +204,36 @@ impl StandardFront {
         now: Instant,
         out: &mut dyn Outputs,
     ) {
+        self.on_command(node, data, sent, now, out, false);
+    }
+
+    /// A novice or expert command: tick state stamps it to its state's step and hands it to
+    /// the node at once; both ticks keep it as the freshest.
+    fn on_command(
+        &mut self,
+        node: &mut ArbiterNode,
+        data: Vec<f64>,
+        sent: Option<i64>,
+        now: Instant,
+        out: &mut dyn Outputs,
+        novice: bool,
+    ) {
         if self.cfg.tick == Tick::State {
-            if let Some(c) = self.stamp(node, &data, sent, false) {
+            if let Some(c) = self.stamp(node, &data, sent, novice) {
                 self.refresh(node, now);
-                node.on_expert(c, now, out);
+                if novice {
+                    node.on_novice(c, now, out);
+                } else {
+                    node.on_expert(c, now, out);
+                }
             }
         }
-        self.expert = Some((data, now));
+        let slot = if novice {
+            &mut self.novice
+        } else {
+            &mut self.expert
+        };
+        *slot = Some((data, now));
     }
 
     /// The lock topic's value.
