@@ -141,6 +141,8 @@ def test_three_reacher_episodes_in_io_standard(loop) -> None:
                                            "invalid_commands"))
         assert counts == (STEPS, 0, 0, 0), r
         assert r["decisions"] == STEPS, r
+        # The streamed expert's unstamped commands are counted (they read 0 before).
+        assert 0 < int(r["expert_calls"]) <= STEPS, r
     with listener.lock:
         states, commands, decisions = listener.states, list(listener.commands), list(listener.decisions)
     assert states == EPISODES * STEPS
