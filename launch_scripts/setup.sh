@@ -189,8 +189,20 @@ if [[ $DO_RUST -eq 1 ]]; then
         else die "cargo not found: install Rust (rustup) >= 1.88, or run with --no-rust"; fi
     fi
     # cargo is its own stamp: a no-op build takes well under a second.
-    say "building the Rust binary (cargo build --release)"
+    # DDS Security (rustdds's `security` feature, `bagger security`) links OpenSSL: the
+    # system's (Debian: libssl-dev + pkg-config), else built from source by the
+    # `vendored-openssl` feature, which needs perl and make (and takes minutes more).
     CARGO_ARGS=(build --release)
+    if [[ -n "${OPENSSL_DIR:-}" ]] || { command -v pkg-config >/dev/null 2>&1 && pkg-config --exists openssl; }; then
+        :
+    elif command -v perl >/dev/null 2>&1 && command -v make >/dev/null 2>&1 \
+        && perl -MFindBin -MIPC::Cmd -MFile::Compare -e1 >/dev/null 2>&1; then
+        say "no system OpenSSL (libssl-dev, pkg-config): building OpenSSL from source (feature vendored-openssl)"
+        CARGO_ARGS+=(--features vendored-openssl)
+    else
+        die "bagger links OpenSSL for DDS Security and found neither a system OpenSSL (pkg-config openssl) nor perl + make to build one. Install one of: 'apt-get install libssl-dev pkg-config' (Debian/Ubuntu), or 'apt-get install perl make' (then setup.sh builds OpenSSL itself)"
+    fi
+    say "building the Rust binary (cargo ${CARGO_ARGS[*]})"
     [[ $QUIET -eq 1 ]] && CARGO_ARGS+=(-q)
     ( cd "$ROOT" && "$CARGO" "${CARGO_ARGS[@]}" ) \
         || die "cargo build --release failed"

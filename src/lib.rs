@@ -9,6 +9,7 @@
 //!   counters), independent of DDS.
 //! - [`ros`]: the ROS 2 layer: node wiring, names and remapping, parameters, diagnostics.
 //! - [`replay`]: the gate and the learner run offline over MCAP bags; tau calibration.
+//! - [`security`]: DDS Security (the ROS security environment, enclaves, keystore creation).
 
 pub mod arbiter;
 pub mod core;
@@ -16,3 +17,4 @@ pub mod msgs;
 pub mod record;
 pub mod replay;
 pub mod ros;
+pub mod security;

@@ -27,6 +27,8 @@ enum Command {
     Train(cli::train::Args),
     /// Rewrites the cut-off or damaged files of a bag as complete MCAP files.
     Recover(cli::recover::Args),
+    /// DDS Security: creates a keystore and enclaves (`ros2 security` layout).
+    Security(cli::security::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -37,5 +39,6 @@ fn main() -> anyhow::Result<()> {
         Command::Replay(a) => cli::replay::run(a),
         Command::Train(a) => cli::train::run(a),
         Command::Recover(a) => cli::recover::run(a),
+        Command::Security(a) => cli::security::run(a),
     }
 }

@@ -4,6 +4,7 @@ pub mod arbiter;
 pub mod novice;
 pub mod recover;
 pub mod replay;
+pub mod security;
 pub mod train;
 
 use std::path::PathBuf;

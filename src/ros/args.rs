@@ -10,7 +10,8 @@
 //! | `-p name:=value`, `--param name:=value` | a parameter override; the value is YAML |
 //! | `--params-file FILE` | a parameters YAML file (`node: ros__parameters: ...`) |
 //! | `--log-level LEVEL` | log level (`debug`, `info`, `warn`, `error`, `fatal`) |
-//! | `--enclave E`, `-e E`, `--disable-rosout-logs`, ... | accepted and ignored |
+//! | `--enclave E`, `-e E` | the DDS Security enclave (`crate::security`; used when `ROS_SECURITY_ENABLE=true`) |
+//! | `--log-config-file F`, `--disable-rosout-logs`, ... | accepted and ignored |
 //!
 //! Several `--ros-args` blocks may appear; each ends at `--` or at the end of the line. Parameter
 //! sources apply in the order they appear, later ones winning, as in rcl.
@@ -34,6 +35,8 @@ pub enum ArgsError {
     BadNodeName(String),
     #[error("invalid name {0:?}")]
     BadName(String),
+    #[error("invalid enclave {0:?}: it must be absolute, like /bagger_arbiter")]
+    BadEnclave(String),
 }
 
 /// One source of parameter values, in command-line order.
@@ -62,6 +65,8 @@ pub struct RosArgs {
     pub remaps: Vec<Remap>,
     pub params: Vec<ParamSource>,
     pub log_level: Option<String>,
+    /// `--enclave` (`-e`): an absolute enclave name, e.g. `/bagger_arbiter`.
+    pub enclave: Option<String>,
 }
 
 impl RosArgs {
@@ -116,7 +121,14 @@ impl RosArgs {
                     let level = v.rsplit(":=").next().unwrap_or(&v).to_owned();
                     out.log_level = Some(level);
                 }
-                "-e" | "--enclave" | "--log-config-file" => {
+                "-e" | "--enclave" => {
+                    let v = next(&mut i, a)?;
+                    if !v.starts_with('/') {
+                        return Err(ArgsError::BadEnclave(v));
+                    }
+                    out.enclave = Some(v);
+                }
+                "--log-config-file" => {
                     next(&mut i, a)?;
                 }
                 "--enable-rosout-logs"
@@ -205,6 +217,8 @@ fn valid_token(tok: &str) -> bool {
 pub struct NodeIdentity {
     pub namespace: String,
     pub name: String,
+    /// The DDS Security enclave (`--enclave`); `None`: the default, `/`.
+    pub enclave: Option<String>,
 }
 
 impl NodeIdentity {
@@ -215,6 +229,7 @@ impl NodeIdentity {
                 .node_name
                 .clone()
                 .unwrap_or_else(|| default_name.to_owned()),
+            enclave: args.enclave.clone(),
         }
     }
 
@@ -290,6 +305,8 @@ mod tests {
             "gate:=dagger",
             "--log-level",
             "debug",
+            "--enclave",
+            "/bagger_arbiter",
             "--",
             "tail",
         ];
@@ -320,6 +337,15 @@ mod tests {
             ]
         );
         assert_eq!(a.log_level.as_deref(), Some("debug"));
+        assert_eq!(a.enclave.as_deref(), Some("/bagger_arbiter"));
+        assert_eq!(
+            NodeIdentity::new(&a, "x").enclave.as_deref(),
+            Some("/bagger_arbiter")
+        );
+        assert_eq!(
+            RosArgs::parse(&["--ros-args", "-e", "arb"]).unwrap_err(),
+            ArgsError::BadEnclave("arb".into())
+        );
     }
 
     #[test]

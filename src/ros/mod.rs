@@ -12,8 +12,10 @@ pub mod arbiter_node;
 pub mod arbiter_params;
 pub mod args;
 pub mod diagnostics;
+pub mod graph;
 pub mod novice_node;
 pub mod params;
+pub mod pinning;
 pub mod recorder;
 
 use ros2_client::{
@@ -44,6 +46,8 @@ pub enum RosError {
     Record(#[from] crate::record::RecordError),
     #[error("model: {0}")]
     Model(String),
+    #[error("DDS Security: {0}")]
+    Security(#[from] crate::security::SecurityError),
 }
 
 /// A ROS 2 entity (context, node, topic, endpoint, spinner) ros2-client could not create.
@@ -86,11 +90,25 @@ pub fn domain_id_from_env() -> Result<u16, RosError> {
     }
 }
 
-/// Opens the DDS domain of `ROS_DOMAIN_ID` and a node on it.
+/// Opens the DDS domain of `ROS_DOMAIN_ID` and a node on it, with DDS Security when the ROS
+/// security environment asks for it (`crate::security`: Enforce without a valid enclave is an
+/// error here, before any participant exists).
 pub fn open_node(id: &NodeIdentity, options: NodeOptions) -> Result<(Context, Node), RosError> {
     let domain = domain_id_from_env()?;
-    let ctx =
-        Context::with_options(ContextOptions::new().domain_id(domain)).map_err(RosError::dds)?;
+    let mut ctx_options = ContextOptions::new().domain_id(domain);
+    match crate::security::resolve(
+        &crate::security::SecurityEnv::from_env(),
+        id.enclave.as_deref(),
+    )? {
+        crate::security::SecurityDecision::Off => {}
+        crate::security::SecurityDecision::Unsecured { warning } => log::warn!("{warning}"),
+        crate::security::SecurityDecision::Secure { enclave, dir } => {
+            log::info!("DDS Security on: enclave {enclave} ({})", dir.display());
+            // `ros2 security` writes unencrypted keys: no password.
+            ctx_options = ctx_options.enable_security(dir, String::new());
+        }
+    }
+    let ctx = Context::with_options(ctx_options).map_err(RosError::dds)?;
     let name = NodeName::new(&id.namespace, &id.name).map_err(|e| RosError::Name(e.to_string()))?;
     let node = ctx.new_node(name, options).map_err(RosError::dds)?;
     Ok((ctx, node))

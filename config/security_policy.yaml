@@ -1,0 +1,29 @@
+# Who may publish, subscribe and call what on the bagger DDS domain (issue 11): least privilege.
+# `bagger security create-enclave KEYSTORE /ENCLAVE --policy config/security_policy.yaml` turns
+# one entry into that enclave's signed permissions.p7s (src/security/policy.rs has the format).
+# Topic names are ROS names; relative ones resolve against "/". Everything not listed is denied.
+
+common:
+  # The ROS graph's own topics, for every node (ros_discovery_info is always granted).
+  publish: [/rosout, /parameter_events]
+  subscribe: [/parameter_events]
+
+enclaves:
+  /bagger_arbiter:
+    publish: [command, decision, queries, arbiter/status, novice/policy, expert/request, /diagnostics]
+    subscribe: [observation, episode, novice/command, expert/command]
+    serve: ["/bagger_arbiter/*"]   # its parameter services answer the operator only
+  /bagger_novice:
+    publish: [novice/command]
+    subscribe: [observation, novice/policy]
+    serve: ["/bagger_novice/*"]
+  /bagger_expert:
+    publish: [expert/command]
+    subscribe: [observation, expert/request]
+  /bagger_sim:
+    publish: [observation, episode]
+    subscribe: [command, decision, arbiter/status]
+  /bagger_operator:
+    # Changes tau and k at run time (when the arbiter's allow_runtime_params is true), reads status.
+    subscribe: [arbiter/status, decision, /diagnostics]
+    call: ["/bagger_arbiter/*"]
