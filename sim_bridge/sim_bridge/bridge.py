@@ -26,6 +26,7 @@ import numpy as np
 from bagger_msgs.msg import ArbiterStatus, Command, Decision, EpisodeEvent, Observation
 from rclpy.node import Node
 
+from . import command_mac
 from .metrics import EpisodeMetrics, MetricsWriter, SafetyCounts
 from .ros_common import QOS_COMMAND, QOS_DECISION, QOS_EPISODE, QOS_OBSERVATION, QOS_STATUS, Stop
 from .tasks import Task, step_safety
@@ -81,6 +82,9 @@ class SimBridge:
         self._commands: dict[tuple[int, int], np.ndarray] = {}
         self._status: ArbiterStatus | None = None
         self._counts: dict[int, _EpisodeCounts] = defaultdict(_EpisodeCounts)
+        # Issue 11: with BAGGER_COMMAND_KEY set, only commands the arbiter tagged are applied.
+        self._mac_key = command_mac.key_from_env()
+        self.unauthenticated_commands = 0
         self.pub_obs = node.create_publisher(Observation, "observation", QOS_OBSERVATION)
         self.pub_episode = node.create_publisher(EpisodeEvent, "episode", QOS_EPISODE)
         self.sub_cmd = node.create_subscription(Command, "command", self._on_command, QOS_COMMAND)
@@ -94,6 +98,15 @@ class SimBridge:
 
     # ------------------------------------------------------------------ callbacks (executor thread)
     def _on_command(self, msg: Command) -> None:
+        if self._mac_key is not None and not command_mac.verify(self._mac_key, msg):
+            with self._cv:
+                self.unauthenticated_commands += 1
+                first = self.unauthenticated_commands == 1
+            if first:
+                log.error("refused a command for episode %d step %d on '%s': no valid tag from the "
+                          "arbiter (BAGGER_COMMAND_KEY); counting the rest", msg.episode, msg.step,
+                          self.sub_cmd.topic_name)
+            return
         data = np.asarray(msg.data, dtype=np.float64)
         with self._cv:
             counts = self._counts[msg.episode]
@@ -216,6 +229,9 @@ class SimBridge:
         finally:
             if writer:
                 writer.close()
+            if self._mac_key is not None:
+                log.info("command authentication: %d unauthenticated commands refused",
+                         self.unauthenticated_commands)
         return self.results
 
     def _run_episode(self, e: int) -> EpisodeMetrics:

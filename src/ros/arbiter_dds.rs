@@ -12,7 +12,7 @@ use ros2_client::{Context, Node, NodeOptions, ParameterValue, Publisher, Subscri
 use tokio::sync::mpsc;
 
 use super::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob, TrainResult};
-use super::arbiter_params::{check_runtime, param_specs, Settings};
+use super::arbiter_params::{check_runtime_allowed, param_specs, Settings};
 use super::args::{NodeIdentity, Remap, RosArgs};
 use super::params::ParamSet;
 use super::recorder::RecorderTopics;
@@ -44,6 +44,8 @@ struct DdsOutputs {
     trained: mpsc::UnboundedSender<TrainResult>,
     last_status: Option<ArbiterStatus>,
     last_policy: Option<PolicyUpdate>,
+    /// Tags each command for robots without DDS Security (`BAGGER_COMMAND_KEY`).
+    mac: Option<crate::security::command_mac::CommandMac>,
 }
 
 struct Pubs {
@@ -70,7 +72,10 @@ impl DdsOutputs {
 }
 
 impl Outputs for DdsOutputs {
-    fn command(&mut self, c: Command) {
+    fn command(&mut self, mut c: Command) {
+        if let Some(Err(e)) = self.mac.as_ref().map(|m| m.sign(&mut c)) {
+            log::error!("tagging a command: {e}");
+        }
         if let Err(e) = self.pubs.command.publish(c) {
             log::error!("publishing a command: {e:?}");
         }
@@ -250,6 +255,9 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         log::warn!("{origin}: {name} is not a parameter of {NODE_NAME}; ignored");
     }
     let settings = Settings::from_params(&params)?;
+    let allow_runtime = settings.allow_runtime_params;
+    let mut pin = super::pinning::Pinning::parse(&settings.pinned_publishers)
+        .map_err(|e| RosError::Config(format!("pinned_publishers: {e}")))?;
     // Everything read from disk before DDS starts: a bad file costs no participant.
     let resume = opts.resume.as_deref().map(resume).transpose()?;
     let model = match &opts.model {
@@ -280,7 +288,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 if initial.get(name) == Some(v) {
                     return Ok(());
                 }
-                check_runtime(name, v)
+                check_runtime_allowed(allow_runtime, name, v)
             }))
             .parameter_set_action(Box::new(move |name, v| {
                 tx.send((name.to_owned(), v.clone()))
@@ -320,6 +328,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         trained: train_tx,
         last_status: None,
         last_policy: None,
+        mac: crate::security::command_mac::CommandMac::from_env()?,
     };
     arb.start(&mut out);
     let expert_topic = names.expert.clone();
@@ -392,6 +401,11 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
 
     // The streams borrow this DDS side: they end before it closes.
     {
+        // Publisher pinning (issue 11): the graph, and each input's writer checked against it.
+        let graph = super::graph::discovery_subscription(&dds.ctx, &mut dds.node)?;
+        let graph_stream = graph.async_stream();
+        tokio::pin!(graph_stream);
+        let gid = |i: &ros2_client::MessageInfo| i.publisher_gid().to_bytes16();
         let obs_stream = dds.obs.async_stream();
         tokio::pin!(obs_stream);
         let novice_stream = dds.novice.async_stream();
@@ -419,26 +433,42 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 _ = &mut ctrl_c => break,
                 // Episode events first: a START ready together with its first observation is
                 // handled before it.
+                Some(Ok((g, _))) = graph_stream.next(), if !pin.is_empty() => {
+                    let (participant, nodes) = super::graph::participant_nodes(&g);
+                    pin.on_participant(participant, &nodes);
+                }
                 Some(r) = episode_stream.next() => match r {
+                    Ok((_, i)) if !pin.check("episode", &gid(&i)) => {}
                     Ok((ev, _)) => arb.on_episode(ev, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("episode event", &e),
                 },
                 Some(r) = obs_stream.next() => match r {
+                    Ok((_, i)) if !pin.check("observation", &gid(&i)) => {}
                     Ok((o, _)) => arb.on_observation(o, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("observation", &e),
                 },
                 Some(r) = expert_stream.next() => match r {
+                    Ok((_, i)) if !pin.check("expert/command", &gid(&i)) => {}
                     Ok((c, _)) => arb.on_expert(c, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("expert command", &e),
                 },
                 Some(r) = novice_stream.next() => match r {
+                    Ok((_, i)) if !pin.check("novice/command", &gid(&i)) => {}
                     Ok((c, _)) => arb.on_novice(c, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("novice command", &e),
                 },
                 _ = sleep => arb.on_deadline(Instant::now(), &mut out),
                 Some(t) = train_rx.recv() => arb.on_trained(t, &mut out),
                 Some((name, v)) = param_rx.recv() => arb.on_parameter(&name, &v),
-                _ = diag_tick.tick() => arb.on_tick(Instant::now(), &mut out),
+                _ = diag_tick.tick() => {
+                    arb.on_tick(Instant::now(), &mut out);
+                    if !pin.is_empty() {
+                        out.diagnostics(DiagnosticArray {
+                            header: crate::msgs::Header::now(""),
+                            status: vec![pin.diagnostic(&fqn)],
+                        });
+                    }
+                }
                 _ = &mut late_match, if !expert_matched => {
                     expert_matched = true;
                     log::warn!(

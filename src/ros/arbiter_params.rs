@@ -219,6 +219,18 @@ pub fn param_specs() -> Vec<ParamSpec> {
             "frame of published headers (empty: the observation's)",
         ),
         s(
+            "allow_runtime_params",
+            P::Boolean(true),
+            Constraint::Any,
+            "false: every run-time set_parameters is refused (tau and k stay as started)",
+        ),
+        s(
+            "pinned_publishers",
+            P::String(String::new()),
+            Constraint::Any,
+            "INPUT=/node,...: each input accepts only that node's writers (empty: off)",
+        ),
+        s(
             "dagger_beta_schedule",
             P::String("exponential".into()),
             one_of(&["linear", "exponential"]),
@@ -360,6 +372,32 @@ pub struct Settings {
     pub frame_id: String,
     /// How long to wait for the expert's publisher before announcing the status (zero: not).
     pub startup_wait: Duration,
+    /// false: run-time parameter sets are all refused ([`check_runtime_allowed`]).
+    pub allow_runtime_params: bool,
+    /// `pinned_publishers` entries `input=/node` (checked by `Pinning::parse`).
+    pub pinned_publishers: Vec<String>,
+}
+
+/// The `pinned_publishers` entries, each checked.
+fn pinned_publishers(p: &ParamSet) -> Result<Vec<String>, RosError> {
+    let text = p.string("pinned_publishers")?;
+    let entries: Vec<String> = text
+        .split(',')
+        .map(|e| e.trim().to_owned())
+        .filter(|e| !e.is_empty())
+        .collect();
+    super::pinning::Pinning::parse(&entries).map_err(|e| bad("pinned_publishers", e))?;
+    Ok(entries)
+}
+
+/// [`check_runtime`], behind `allow_runtime_params`: false refuses every run-time set.
+pub fn check_runtime_allowed(allow: bool, name: &str, v: &ParameterValue) -> Result<(), String> {
+    if !allow {
+        return Err(format!(
+            "run-time parameter changes are disabled (allow_runtime_params is false); {name} is not changed"
+        ));
+    }
+    check_runtime(name, v)
 }
 
 /// A duration parameter in ms (already range-checked; checked again, never a panic).
@@ -494,6 +532,8 @@ impl Settings {
             record_inputs: p.bool("record_inputs")?,
             frame_id: p.string("frame_id")?,
             startup_wait: millis(p, "startup_wait_ms")?,
+            allow_runtime_params: p.bool("allow_runtime_params")?,
+            pinned_publishers: pinned_publishers(p)?,
         })
     }
 }
@@ -825,6 +865,39 @@ mod tests {
             .map(|s| s.name)
             .collect();
         assert_eq!(runtime, ["tau", "k"]);
+    }
+
+    #[test]
+    fn runtime_params_can_be_locked() {
+        use ParameterValue as P;
+        assert_eq!(check_runtime_allowed(true, "tau", &P::Double(0.3)), Ok(()));
+        let e = check_runtime_allowed(false, "tau", &P::Double(0.3)).unwrap_err();
+        assert!(
+            e.contains("allow_runtime_params is false") && e.contains("tau"),
+            "{e}"
+        );
+        let (_, s) = load(&[config("reacher"), set("allow_runtime_params", "false")]).unwrap();
+        assert!(!s.allow_runtime_params);
+        let (_, s) = load(&[
+            config("reacher"),
+            set(
+                "pinned_publishers",
+                "expert/command=/expert, observation=/sim_bridge",
+            ),
+        ])
+        .unwrap();
+        assert_eq!(
+            s.pinned_publishers,
+            ["expert/command=/expert", "observation=/sim_bridge"]
+        );
+        let e = refused(
+            &[
+                config("reacher"),
+                set("pinned_publishers", "expert/command"),
+            ],
+            "pinned_publishers",
+        );
+        assert!(e.contains("INPUT=/node_fqn"), "{e}");
     }
 
     #[test]
