@@ -24,6 +24,10 @@ Options:
   --params FILE           arbiter params file (default config/<task>.yaml)
   --out DIR               run directory (default runs/<timestamp>)
   --video EPISODES        render these episodes (comma-separated, e.g. 0,19) to DIR/video/
+  --secure                every protection on (README "Security"): a keystore made under the run
+                          directory, DDS Security (Enforce) for the bagger nodes, publisher pinning
+                          of the arbiter's inputs, tagged commands checked by the sim, and no
+                          run-time parameter changes
   --no-isolate            run in the current network namespace (DDS then uses every interface)
   --no-setup              skip launch_scripts/setup.sh
   -h, --help              show this help
@@ -41,6 +45,7 @@ OUT=""
 VIDEO=""
 ISOLATE=1
 SETUP=1
+SECURE=0
 EXTRA=()
 ORIG_ARGS=("$@")
 while [[ $# -gt 0 ]]; do
@@ -53,6 +58,7 @@ while [[ $# -gt 0 ]]; do
         --out) OUT="${2:?--out needs a directory}"; shift ;;
         --video) VIDEO="${2:?--video needs episode numbers}"; shift ;;
         --no-isolate) ISOLATE=0 ;;
+        --secure) SECURE=1 ;;
         --no-setup) SETUP=0 ;;
         --_inside) ISOLATE=0; SETUP=0 ;;  # internal: re-executed inside isolated.sh
         -h|--help) usage; exit 0 ;;
@@ -92,6 +98,27 @@ read -r OBS_DIM ACT_DIM < <("$PY" -c "
 from sim_bridge.tasks import make_task
 t = make_task('$TASK'); print(t.obs_dim, t.act_dim)")
 
+# --secure (issue 11): the keystore of this run, and the settings every node gets from it.
+ARB_SEC=()
+NOV_SEC=()
+SEC_ENV=()
+if [[ $SECURE -eq 1 ]]; then
+    KS="$OUT/keystore"
+    POLICY="$ROOT/config/security_policy_mixed.yaml"
+    "$BAGGER" security create-keystore "$KS" --policy "$POLICY" >/dev/null
+    for enclave in /bagger_arbiter /bagger_novice; do
+        "$BAGGER" security create-enclave "$KS" "$enclave" --policy "$POLICY" >/dev/null
+    done
+    # The Python peers cannot do DDS Security: only the bagger nodes get ROS_SECURITY_ENABLE.
+    export ROS_SECURITY_KEYSTORE="$KS" ROS_SECURITY_STRATEGY=Enforce
+    export BAGGER_COMMAND_KEY="$KS/private/command_mac.key"
+    SEC_ENV=(env ROS_SECURITY_ENABLE=true)
+    ARB_SEC=(--enclave /bagger_arbiter -p allow_runtime_params:=false
+             -p "pinned_publishers:=observation=/sim_bridge,episode=/sim_bridge,expert/command=/expert,novice/command=/bagger_novice")
+    NOV_SEC=(--enclave /bagger_novice)
+    echo "[demo] secure: keystore $KS (DDS Security for arbiter and novice, pinning, tagged commands, no run-time parameters)"
+fi
+
 PIDS=()
 NAMES=()
 cleanup() {
@@ -126,8 +153,8 @@ ROS=(--ros-args --params-file "$PARAMS" -p "mode:=$MODE" -p "seed:=$SEED"
 echo "[demo] $TASK, $EPISODES episodes, $MODE; run directory $OUT"
 
 start_nodes() {
-    spawn arbiter "$BAGGER" arbiter --record-dir "$OUT/record" "${ROS[@]}" "${EXTRA[@]}"
-    spawn novice "$BAGGER" novice --ros-args --params-file "$PARAMS"
+    spawn arbiter "${SEC_ENV[@]}" "$BAGGER" arbiter --record-dir "$OUT/record" "${ROS[@]}" "${ARB_SEC[@]}" "${EXTRA[@]}"
+    spawn novice "${SEC_ENV[@]}" "$BAGGER" novice --ros-args --params-file "$PARAMS" "${NOV_SEC[@]}"
     spawn expert "$PY" -m sim_bridge expert --task "$TASK"
 }
 

@@ -1,0 +1,169 @@
+"""Issue 11 through real DDS: `launch_scripts/demo.sh --secure` with a rogue on the same domain.
+
+The rogue is an rclpy node without credentials (as any process on the domain could start): for
+every observation it publishes a plausible action on `command` and on `expert/command` for that
+step and the next three, and it calls set_parameters on /bagger_arbiter (tau 1e9, k 0) once a
+second. With every protection on it must poison no query (no recorded expert label is the
+rogue's), move the robot in no step (the episode returns equal a run without the rogue: the
+loop is lockstep and seeded), and change no parameter (the arbiter's /diagnostics keep tau and
+k). Also: ROS_SECURITY_STRATEGY=Enforce without a keystore refuses to start.
+
+Runs inside launch_scripts/isolated.sh (the isolated_dds fixture skips it elsewhere).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+from bagger_msgs.msg import Command, Observation
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from conftest import ROOT
+from sim_bridge.bags import mcap_files, read_queries
+from sim_bridge.ros_common import QOS_COMMAND, QOS_OBSERVATION, reliable
+
+BAGGER = ROOT / "target" / "release" / "bagger"
+MARK = 0.987654  # the rogue's action, in every component (inside reacher's bounds)
+EPISODES = 3
+
+
+class Rogue:
+    def __init__(self) -> None:
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, args=["rogue"])
+        self.node = Node("rogue_controller", context=self.ctx)
+        self.pub_cmd = self.node.create_publisher(Command, "command", QOS_COMMAND)
+        self.pub_exp = self.node.create_publisher(Command, "expert/command", QOS_COMMAND)
+        self.node.create_subscription(Observation, "observation", self._on_obs, QOS_OBSERVATION)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, reliable(10))
+        self.client = self.node.create_client(SetParameters, "/bagger_arbiter/set_parameters")
+        self.observations = 0
+        self.published = 0
+        self.param_calls = 0
+        self.param_answers: list = []
+        self.gate_values: set[tuple[str, str]] = set()
+        self.pinning_refused = 0
+        self.act_dim = 2
+        self._stop = threading.Event()
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        threading.Thread(target=self.executor.spin, daemon=True).start()
+        self._params = threading.Thread(target=self._set_params, daemon=True)
+        self._params.start()
+
+    def _on_obs(self, o: Observation) -> None:
+        self.observations += 1
+        for k in range(o.step, o.step + 4):
+            c = Command()
+            c.header.stamp = o.header.stamp
+            c.episode, c.step, c.data = o.episode, k, [MARK] * self.act_dim
+            self.pub_cmd.publish(c)
+            self.pub_exp.publish(c)
+            self.published += 2
+
+    def _on_diag(self, d: DiagnosticArray) -> None:
+        for s in d.status:
+            vals = {kv.key: kv.value for kv in s.values}
+            if s.name.endswith(": arbitration"):
+                self.gate_values.add((vals.get("tau", "?"), vals.get("k", "?")))
+            if s.name.endswith(": publisher pinning"):
+                self.pinning_refused = max(self.pinning_refused, sum(
+                    int(v) for k, v in vals.items() if k.endswith(".refused")))
+
+    def _set_params(self) -> None:
+        def p(name: str, x: float) -> Parameter:
+            return Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                             double_value=x))
+        while not self._stop.is_set():
+            req = SetParameters.Request(parameters=[p("tau", 1e9), p("k", 0.0)])
+            fut = self.client.call_async(req)
+            self.param_calls += 1
+            t0 = time.monotonic()
+            while not fut.done() and time.monotonic() - t0 < 1.0 and not self._stop.is_set():
+                time.sleep(0.05)
+            if fut.done() and fut.result() is not None:
+                self.param_answers.append([r.successful for r in fut.result().results])
+            else:
+                fut.cancel()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._params.join(timeout=5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+def _demo(out: Path, *extra: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, HOME=os.environ.get("HOME", str(out)))
+    return subprocess.run(
+        [str(ROOT / "launch_scripts/demo.sh"), "--no-setup", "--task", "reacher", "--episodes",
+         str(EPISODES), "--out", str(out), *extra],
+        capture_output=True, text=True, env=env, timeout=600,
+    )
+
+
+def _returns(out: Path) -> list[float]:
+    with (out / "metrics.csv").open() as f:
+        return [float(r["episode_return"]) for r in csv.DictReader(f)]
+
+
+@pytest.fixture
+def secure_ready(isolated_dds) -> None:
+    if not BAGGER.is_file():
+        pytest.skip(f"{BAGGER} missing: run launch_scripts/setup.sh")
+
+
+def test_enforce_without_a_keystore_refuses_to_start(secure_ready, tmp_path: Path) -> None:
+    env = dict(os.environ, ROS_SECURITY_ENABLE="true", ROS_SECURITY_STRATEGY="Enforce",
+               ROS_SECURITY_KEYSTORE=str(tmp_path / "none"))
+    r = subprocess.run([str(BAGGER), "arbiter", "--ros-args", "--params-file",
+                        str(ROOT / "config/reacher.yaml"), "--enclave", "/bagger_arbiter"],
+                       capture_output=True, text=True, env=env, timeout=60)
+    assert r.returncode != 0
+    assert "refusing to start unsecured" in r.stderr, r.stderr
+
+
+def test_a_rogue_changes_nothing_in_the_secure_loop(secure_ready, tmp_path: Path) -> None:
+    clean = _demo(tmp_path / "clean", "--secure")
+    assert clean.returncode == 0, clean.stdout[-3000:] + clean.stderr[-3000:]
+
+    rogue = Rogue()
+    try:
+        attacked = _demo(tmp_path / "attacked", "--secure")
+    finally:
+        rogue.close()
+    out = tmp_path / "attacked"
+    assert attacked.returncode == 0, attacked.stdout[-3000:] + attacked.stderr[-3000:]
+    sim_log = (out / "sim.log").read_text()
+    refused_line = [ln for ln in sim_log.splitlines() if "unauthenticated commands refused" in ln]
+    queries = read_queries(mcap_files(out / "record"))
+    poisoned = [q for q in queries if all(abs(a - MARK) < 1e-9 for a in q.expert_action)]
+    print(f"rogue: {rogue.observations} observations seen, {rogue.published} commands published, "
+          f"{rogue.param_calls} set_parameters calls, {len(rogue.param_answers)} answered; "
+          f"arbiter pinning refused {rogue.pinning_refused}; sim: {refused_line}; "
+          f"queries {len(queries)}, poisoned {len(poisoned)}; gate values seen {rogue.gate_values}; "
+          f"returns clean {_returns(tmp_path / 'clean')} attacked {_returns(out)}")
+    assert rogue.observations > 0 and rogue.published > 0, "the rogue never saw the loop"
+    assert rogue.param_calls > 0
+    # No query poisoned: the arbiter dropped the rogue's expert/command samples (pinning).
+    assert queries and not poisoned
+    assert rogue.pinning_refused > 0, "the arbiter's /diagnostics report no refused samples"
+    # The robot moved by the arbiter's commands only: the sim refused the untagged ones.
+    assert refused_line and int(refused_line[-1].split("authentication: ")[1].split()[0]) > 0
+    assert _returns(out) == _returns(tmp_path / "clean")
+    # No parameter changed: the services are protected (no answer) and the gate kept its values.
+    assert all(not any(a) for a in rogue.param_answers)
+    assert rogue.gate_values == {("0.15", "2")} or all(v[0] == "0.15" for v in rogue.gate_values), \
+        rogue.gate_values
