@@ -6,7 +6,7 @@
 common:
   # The ROS graph's own topics, for every node (ros_discovery_info is always granted).
   publish: [/rosout, /parameter_events]
-  subscribe: [/parameter_events]
+  subscribe: [/parameter_events, /clock]
 
 enclaves:
   /bagger_arbiter:

@@ -11,7 +11,7 @@ open_topics: [observation, episode, command, expert/command, decision, arbiter/s
 
 common:
   publish: [/rosout, /parameter_events]
-  subscribe: [/parameter_events]
+  subscribe: [/parameter_events, /clock]
 
 enclaves:
   /bagger_arbiter:

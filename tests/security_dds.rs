@@ -60,7 +60,7 @@ fn secure_peers_in_a_network_namespace() {
     let ks = tmp.path().join("keystore");
     let policy = Policy::parse(
         "domains: [0]
-common: {publish: [/rosout, /parameter_events], subscribe: [/parameter_events]}
+common: {publish: [/rosout, /parameter_events], subscribe: [/parameter_events, /clock]}
 enclaves:
   /arb: {subscribe: [expert/command]}
   /expert: {publish: [expert/command]}
@@ -224,7 +224,7 @@ fn mixed_graph(tmp: &Path) {
     let ks = tmp.join("mixed");
     let policy = Policy::parse(
         "open_topics: [observation]
-common: {publish: [/rosout, /parameter_events], subscribe: [/parameter_events]}
+common: {publish: [/rosout, /parameter_events], subscribe: [/parameter_events, /clock]}
 enclaves:
   /arb: {subscribe: [observation, novice/command]}
   /novice: {publish: [novice/command]}
