@@ -119,7 +119,6 @@ enclaves:
         "expert/command",
         qos::reliable(100),
     );
-    let rogue_refused_locally = rogue_pub.is_err();
     eprintln!(
         "rogue publisher: {}",
         match &rogue_pub {
@@ -179,7 +178,6 @@ enclaves:
         got_other, 0,
         "an unpermitted or unsecured publisher got through"
     );
-    let _ = rogue_refused_locally;
 
     mixed_graph(tmp.path());
 

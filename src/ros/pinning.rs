@@ -44,7 +44,7 @@ pub struct Pinning {
     new_refusals: u64,
 }
 
-/// The graph's view of a writer: its node, when some participant declared it.
+/// A GID as hex, for the log and the diagnostics.
 fn fmt_gid(g: &Gid) -> String {
     g.iter().map(|b| format!("{b:02x}")).collect()
 }

@@ -47,7 +47,7 @@ pub fn new_key_text() -> Result<String, SecurityError> {
 
 fn unhex(s: &str) -> Option<Vec<u8>> {
     let s = s.trim();
-    if s.len() % 2 != 0 || s.len() < 32 {
+    if !s.len().is_multiple_of(2) || s.len() < 32 {
         return None;
     }
     (0..s.len())
@@ -118,7 +118,8 @@ impl CommandMac {
             return false;
         };
         match self.tag(c, frame) {
-            Ok(t) => openssl::memcmp::eq(t.as_bytes(), tag.as_bytes()) && t.len() == tag.len(),
+            // memcmp::eq panics on different lengths: compare them first.
+            Ok(t) => t.len() == tag.len() && openssl::memcmp::eq(t.as_bytes(), tag.as_bytes()),
             Err(_) => false,
         }
     }
@@ -151,6 +152,9 @@ mod tests {
         let mut unsigned = c.clone();
         unsigned.header.frame_id = "sim".into();
         assert!(!m.verify(&unsigned));
+        let mut short = c.clone();
+        short.header.frame_id = "sim#mac=00".into();
+        assert!(!m.verify(&short), "a short tag is refused, not a panic");
         assert!(!CommandMac::from_key(&[8u8; 32]).unwrap().verify(&c));
         // The tag of a known input (command_mac.py's test checks the same value).
         let k = CommandMac::from_key(b"0123456789abcdef0123456789abcdef").unwrap();

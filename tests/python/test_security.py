@@ -165,5 +165,6 @@ def test_a_rogue_changes_nothing_in_the_secure_loop(secure_ready, tmp_path: Path
     assert _returns(out) == _returns(tmp_path / "clean")
     # No parameter changed: the services are protected (no answer) and the gate kept its values.
     assert all(not any(a) for a in rogue.param_answers)
+    assert rogue.gate_values, "the rogue saw no /diagnostics of the arbiter"
     assert rogue.gate_values == {("0.15", "2")} or all(v[0] == "0.15" for v in rogue.gate_values), \
         rogue.gate_values
