@@ -24,10 +24,10 @@ Options:
   --params FILE           arbiter params file (default config/<task>.yaml)
   --out DIR               run directory (default runs/<timestamp>)
   --video EPISODES        render these episodes (comma-separated, e.g. 0,19) to DIR/video/
-  --secure                every protection on (README "Security"): a keystore made under the run
-                          directory, DDS Security (Enforce) for the bagger nodes, publisher pinning
-                          of the arbiter's inputs, tagged commands checked by the sim, and no
-                          run-time parameter changes
+  --secure                every protection that works with the Python peers (README "Security"): a
+                          keystore made under the run directory, publisher pinning of the
+                          arbiter's inputs, tagged commands checked by the sim, no run-time
+                          parameter changes (DDS Security for the bagger nodes: BAGGER_SECURE_DDS=1)
   --no-isolate            run in the current network namespace (DDS then uses every interface)
   --no-setup              skip launch_scripts/setup.sh
   -h, --help              show this help
@@ -109,14 +109,20 @@ if [[ $SECURE -eq 1 ]]; then
     for enclave in /bagger_arbiter /bagger_novice; do
         "$BAGGER" security create-enclave "$KS" "$enclave" --policy "$POLICY" >/dev/null
     done
-    # The Python peers cannot do DDS Security: only the bagger nodes get ROS_SECURITY_ENABLE.
-    export ROS_SECURITY_KEYSTORE="$KS" ROS_SECURITY_STRATEGY=Enforce
+    # DDS Security stays off here: the Python peers cannot do it, and rustdds 0.15 delivers no
+    # data from an unauthenticated participant even on a topic the governance leaves open
+    # (tests/security_dds.rs, mixed_graph), so a secure arbiter could not hear the sim. The
+    # enclaves are made all the same; BAGGER_SECURE_DDS=1 turns it on for the bagger nodes
+    # (for a graph whose every peer can join).
     export BAGGER_COMMAND_KEY="$KS/private/command_mac.key"
-    SEC_ENV=(env ROS_SECURITY_ENABLE=true)
+    if [[ "${BAGGER_SECURE_DDS:-0}" == 1 ]]; then
+        export ROS_SECURITY_KEYSTORE="$KS" ROS_SECURITY_STRATEGY=Enforce
+        SEC_ENV=(env ROS_SECURITY_ENABLE=true)
+    fi
     ARB_SEC=(--enclave /bagger_arbiter -p allow_runtime_params:=false
              -p "pinned_publishers:=observation=/sim_bridge,episode=/sim_bridge,expert/command=/expert,novice/command=/bagger_novice")
     NOV_SEC=(--enclave /bagger_novice)
-    echo "[demo] secure: keystore $KS (DDS Security for arbiter and novice, pinning, tagged commands, no run-time parameters)"
+    echo "[demo] secure: keystore $KS (publisher pinning, tagged commands, no run-time parameters; DDS Security $([[ ${#SEC_ENV[@]} -gt 0 ]] && echo on || echo 'off: see README Security'))"
 fi
 
 PIDS=()
