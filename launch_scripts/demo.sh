@@ -93,6 +93,8 @@ OUT="$(cd "$OUT" && pwd)"
 export ROS_LOG_DIR="$OUT/ros-log"
 export HOME="${HOME:-$OUT}"
 export PYTHONUNBUFFERED=1
+# This checkout's sim_bridge, also where the venv has another one installed (editable).
+export PYTHONPATH="$ROOT/sim_bridge${PYTHONPATH:+:$PYTHONPATH}"
 
 read -r OBS_DIM ACT_DIM < <("$PY" -c "
 from sim_bridge.tasks import make_task

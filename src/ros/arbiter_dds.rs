@@ -406,6 +406,9 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         let graph_stream = graph.async_stream();
         tokio::pin!(graph_stream);
         let gid = |i: &ros2_client::MessageInfo| i.publisher_gid().to_bytes16();
+        // Samples whose permitted node the graph has not named yet, until it does.
+        let mut held: std::collections::VecDeque<(super::pinning::Held, [u8; 16])> =
+            std::collections::VecDeque::new();
         let obs_stream = dds.obs.async_stream();
         tokio::pin!(obs_stream);
         let novice_stream = dds.novice.async_stream();
@@ -436,24 +439,45 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 Some(Ok((g, _))) = graph_stream.next(), if !pin.is_empty() => {
                     let (participant, nodes) = super::graph::participant_nodes(&g);
                     pin.on_participant(participant, &nodes);
+                    for (h, w) in std::mem::take(&mut held) {
+                        if let Some(h) = h.dispatch(&mut pin, &w, &mut arb, &mut out) {
+                            held.push_back((h, w));
+                        }
+                    }
                 }
                 Some(r) = episode_stream.next() => match r {
-                    Ok((_, i)) if !pin.check("episode", &gid(&i)) => {}
+                    Ok((ev, i)) if !pin.is_empty() => {
+                        if let Some(h) = super::pinning::Held::Episode(ev).dispatch(&mut pin, &gid(&i), &mut arb, &mut out) {
+                            super::pinning::hold(&mut held, h, gid(&i));
+                        }
+                    }
                     Ok((ev, _)) => arb.on_episode(ev, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("episode event", &e),
                 },
                 Some(r) = obs_stream.next() => match r {
-                    Ok((_, i)) if !pin.check("observation", &gid(&i)) => {}
+                    Ok((o, i)) if !pin.is_empty() => {
+                        if let Some(h) = super::pinning::Held::Observation(o).dispatch(&mut pin, &gid(&i), &mut arb, &mut out) {
+                            super::pinning::hold(&mut held, h, gid(&i));
+                        }
+                    }
                     Ok((o, _)) => arb.on_observation(o, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("observation", &e),
                 },
                 Some(r) = expert_stream.next() => match r {
-                    Ok((_, i)) if !pin.check("expert/command", &gid(&i)) => {}
+                    Ok((c, i)) if !pin.is_empty() => {
+                        if let Some(h) = super::pinning::Held::Expert(c).dispatch(&mut pin, &gid(&i), &mut arb, &mut out) {
+                            super::pinning::hold(&mut held, h, gid(&i));
+                        }
+                    }
                     Ok((c, _)) => arb.on_expert(c, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("expert command", &e),
                 },
                 Some(r) = novice_stream.next() => match r {
-                    Ok((_, i)) if !pin.check("novice/command", &gid(&i)) => {}
+                    Ok((c, i)) if !pin.is_empty() => {
+                        if let Some(h) = super::pinning::Held::Novice(c).dispatch(&mut pin, &gid(&i), &mut arb, &mut out) {
+                            super::pinning::hold(&mut held, h, gid(&i));
+                        }
+                    }
                     Ok((c, _)) => arb.on_novice(c, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("novice command", &e),
                 },

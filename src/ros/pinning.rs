@@ -21,6 +21,14 @@ use crate::msgs::{DiagnosticStatus, KeyValue};
 /// A writer's or participant's GID (the 16 bytes of its DDS GUID).
 pub type Gid = [u8; 16];
 
+/// What [`Pinning::verdict`] says about one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    Accept,
+    Refuse,
+    Pending,
+}
+
 /// One input's rule and counts.
 #[derive(Debug, Clone, PartialEq)]
 struct Rule {
@@ -120,17 +128,26 @@ impl Pinning {
     }
 
     /// Whether a sample on `input` from `writer` is accepted. Inputs without a rule are.
+    /// A sample that is [`Verdict::Pending`] counts as refused here.
     pub fn check(&mut self, input: &str, writer: &Gid) -> bool {
+        self.verdict(input, writer) == Verdict::Accept
+    }
+
+    /// Accept, refuse, or wait: `Pending` while the graph has not named the permitted node's
+    /// participant yet (its `ros_discovery_info` can come after its first samples); the
+    /// caller holds the sample and asks again after the next graph update. A writer of the
+    /// owning participant (same GUID prefix) is accepted before its entry lists it.
+    pub fn verdict(&mut self, input: &str, writer: &Gid) -> Verdict {
         let Some(rule) = self.rules.iter_mut().find(|r| r.input == input) else {
-            return true;
+            return Verdict::Accept;
         };
-        let ok = self
-            .owners
-            .get(&rule.node)
-            .is_some_and(|(_, ws)| ws.contains(writer));
+        let Some((owner, ws)) = self.owners.get(&rule.node) else {
+            return Verdict::Pending;
+        };
+        let ok = ws.contains(writer) || writer[..12] == owner[..12];
         if ok {
             rule.accepted += 1;
-            return true;
+            return Verdict::Accept;
         }
         rule.refused += 1;
         self.new_refusals += 1;
@@ -148,7 +165,7 @@ impl Pinning {
             );
         }
         self.last_refused = Some((input.to_owned(), *writer, whose));
-        false
+        Verdict::Refuse
     }
 
     /// (input, accepted, refused) per rule.
@@ -212,6 +229,62 @@ impl Pinning {
     }
 }
 
+/// An input sample the arbiter waits to check ([`Verdict::Pending`]).
+#[derive(Debug, Clone)]
+pub enum Held {
+    Episode(crate::msgs::EpisodeEvent),
+    Observation(crate::msgs::Observation),
+    Expert(crate::msgs::Command),
+    Novice(crate::msgs::Command),
+}
+
+/// The most samples held while the graph catches up; older ones are dropped first.
+pub const MAX_HELD: usize = 256;
+
+/// Holds `h` (the oldest goes when [`MAX_HELD`] are held).
+pub fn hold(q: &mut std::collections::VecDeque<(Held, Gid)>, h: Held, writer: Gid) {
+    if q.len() >= MAX_HELD {
+        q.pop_front();
+    }
+    q.push_back((h, writer));
+}
+
+impl Held {
+    fn input(&self) -> &'static str {
+        match self {
+            Held::Episode(_) => "episode",
+            Held::Observation(_) => "observation",
+            Held::Expert(_) => "expert/command",
+            Held::Novice(_) => "novice/command",
+        }
+    }
+
+    /// Hands the sample to `arb` when pinning accepts it, drops it when it refuses, and
+    /// gives it back while pending.
+    pub fn dispatch(
+        self,
+        pin: &mut Pinning,
+        writer: &Gid,
+        arb: &mut super::arbiter_node::ArbiterNode,
+        out: &mut dyn super::arbiter_node::Outputs,
+    ) -> Option<Held> {
+        let now = std::time::Instant::now();
+        match pin.verdict(self.input(), writer) {
+            Verdict::Pending => Some(self),
+            Verdict::Refuse => None,
+            Verdict::Accept => {
+                match self {
+                    Held::Episode(e) => arb.on_episode(e, now, out),
+                    Held::Observation(o) => arb.on_observation(o, now, out),
+                    Held::Expert(c) => arb.on_expert(c, now, out),
+                    Held::Novice(c) => arb.on_novice(c, now, out),
+                }
+                None
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -230,8 +303,8 @@ mod tests {
         ])
         .unwrap();
         let (expert_w, sim_w, rogue_w) = (gid(1, 3), gid(2, 3), gid(9, 3));
-        // Before the graph is known, nothing is accepted.
-        assert!(!p.check("expert/command", &expert_w));
+        // Before the graph is known, nothing is accepted: the sample waits.
+        assert_eq!(p.verdict("expert/command", &expert_w), Verdict::Pending);
         p.on_participant(gid(1, 0xc1), &[("/expert".into(), vec![expert_w])]);
         p.on_participant(gid(2, 0xc1), &[("/sim_bridge".into(), vec![sim_w])]);
         p.on_participant(gid(9, 0xc1), &[("/rogue".into(), vec![rogue_w])]);
@@ -246,13 +319,15 @@ mod tests {
         assert_eq!(
             p.counts(),
             vec![
-                ("expert/command".to_owned(), 1, 3),
+                ("expert/command".to_owned(), 1, 2),
                 ("observation".to_owned(), 1, 0)
             ]
         );
         let d = p.diagnostic("/bagger_arbiter");
         assert_eq!(d.level, DiagnosticStatus::ERROR);
-        assert!(d.message.contains("3 samples"), "{}", d.message);
+        assert!(d.message.contains("2 samples"), "{}", d.message);
+        // A writer of the owning participant not yet listed is accepted.
+        assert!(p.check("expert/command", &gid(1, 9)));
         assert!(d.message.contains("/sim_bridge"), "{}", d.message);
     }
 

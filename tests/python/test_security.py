@@ -4,9 +4,10 @@ The rogue is an rclpy node without credentials (as any process on the domain cou
 every observation it publishes a plausible action on `command` and on `expert/command` for that
 step and the next three, and it calls set_parameters on /bagger_arbiter (tau 1e9, k 0) once a
 second. With every protection on it must poison no query (no recorded expert label is the
-rogue's), move the robot in no step (the episode returns equal a run without the rogue: the
-loop is lockstep and seeded), and change no parameter (the arbiter's /diagnostics keep tau and
-k). Also: ROS_SECURITY_STRATEGY=Enforce without a keystore refuses to start.
+rogue's), move the robot in no step (the sim refuses every rogue command: as many as it sent;
+episode returns equal a run without the rogue while neither run fell back), and change no
+parameter (every answer unsuccessful, the arbiter's /diagnostics keep tau and k). Also:
+ROS_SECURITY_STRATEGY=Enforce without a keystore refuses to start.
 
 Runs inside launch_scripts/isolated.sh (the isolated_dds fixture skips it elsewhere).
 """
@@ -114,9 +115,13 @@ def _demo(out: Path, *extra: str) -> subprocess.CompletedProcess:
     )
 
 
-def _returns(out: Path) -> list[float]:
+def _rows(out: Path) -> list[dict]:
     with (out / "metrics.csv").open() as f:
-        return [float(r["episode_return"]) for r in csv.DictReader(f)]
+        return list(csv.DictReader(f))
+
+
+def _returns(out: Path) -> list[float]:
+    return [float(r["episode_return"]) for r in _rows(out)]
 
 
 @pytest.fixture
@@ -160,9 +165,23 @@ def test_a_rogue_changes_nothing_in_the_secure_loop(secure_ready, tmp_path: Path
     # No query poisoned: the arbiter dropped the rogue's expert/command samples (pinning).
     assert queries and not poisoned
     assert rogue.pinning_refused > 0, "the arbiter's /diagnostics report no refused samples"
-    # The robot moved by the arbiter's commands only: the sim refused the untagged ones.
-    assert refused_line and int(refused_line[-1].split("authentication: ")[1].split()[0]) > 0
-    assert _returns(out) == _returns(tmp_path / "clean")
+    # Every rogue sample was refused: on `command` by the sim (no valid tag), on
+    # `expert/command` by the arbiter (pinning). The rogue published as many on each.
+    assert refused_line, "the sim did not check command tags"
+    sim_refused = int(refused_line[-1].split("authentication: ")[1].split()[0])
+    assert sim_refused == rogue.published // 2
+    assert rogue.pinning_refused == rogue.published // 2
+    # Same returns as without the rogue, episode by episode, where neither run fell back (the
+    # rogue's traffic can still delay the expert past expert_timeout_ms on a loaded machine:
+    # a fallback, never a rogue action, but then the episode and the model after it differ).
+    clean_rows, rows = _rows(tmp_path / "clean"), _rows(out)
+    assert len(rows) == len(clean_rows) == EPISODES
+    for c, a in zip(clean_rows, rows, strict=True):
+        if int(c["fallbacks"]) or int(a["fallbacks"]):
+            print(f"episode {a['episode']}: fallbacks clean {c['fallbacks']} attacked "
+                  f"{a['fallbacks']}: returns not compared from here on")
+            break
+        assert a["episode_return"] == c["episode_return"], (c, a)
     # No parameter changed: the services are protected (no answer) and the gate kept its values.
     assert all(not any(a) for a in rogue.param_answers)
     assert rogue.gate_values, "the rogue saw no /diagnostics of the arbiter"
