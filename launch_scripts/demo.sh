@@ -31,6 +31,10 @@ Options:
   --params FILE           arbiter params file (default config/<task>.yaml)
   --out DIR               run directory (default runs/<timestamp>)
   --video EPISODES        render these episodes (comma-separated, e.g. 0,19) to DIR/video/
+  --secure                every protection that works with the Python peers (README "Security"): a
+                          keystore made under the run directory, publisher pinning of the
+                          arbiter's inputs, tagged commands checked by the sim, no run-time
+                          parameter changes (DDS Security for the bagger nodes: BAGGER_SECURE_DDS=1)
   --no-isolate            run in the current network namespace (DDS then uses every interface)
   --no-setup              skip launch_scripts/setup.sh
   -h, --help              show this help
@@ -50,6 +54,7 @@ OUT=""
 VIDEO=""
 ISOLATE=1
 SETUP=1
+SECURE=0
 EXTRA=()
 IO=bagger
 ORIG_ARGS=("$@")
@@ -66,6 +71,7 @@ while [[ $# -gt 0 ]]; do
         --out) OUT="${2:?--out needs a directory}"; shift ;;
         --video) VIDEO="${2:?--video needs episode numbers}"; shift ;;
         --no-isolate) ISOLATE=0 ;;
+        --secure) SECURE=1 ;;
         --no-setup) SETUP=0 ;;
         --_inside) ISOLATE=0; SETUP=0 ;;  # internal: re-executed inside isolated.sh
         -h|--help) usage; exit 0 ;;
@@ -94,8 +100,6 @@ if [[ $ISOLATE -eq 1 ]]; then
 fi
 
 PY="$ROOT/.venv/bin/python"
-# This checkout's sim_bridge, whichever checkout the venv's editable install points to.
-export PYTHONPATH="$ROOT/sim_bridge${PYTHONPATH:+:$PYTHONPATH}"
 BAGGER="$ROOT/target/release/bagger"
 [[ -x "$PY" ]] || { echo "demo.sh: $PY missing: run launch_scripts/setup.sh" >&2; exit 1; }
 [[ -x "$BAGGER" ]] || { echo "demo.sh: $BAGGER missing: run launch_scripts/setup.sh" >&2; exit 1; }
@@ -113,10 +117,39 @@ OUT="$(cd "$OUT" && pwd)"
 export ROS_LOG_DIR="$OUT/ros-log"
 export HOME="${HOME:-$OUT}"
 export PYTHONUNBUFFERED=1
+# This checkout's sim_bridge, also where the venv has another one installed (editable).
+export PYTHONPATH="$ROOT/sim_bridge${PYTHONPATH:+:$PYTHONPATH}"
 
 read -r OBS_DIM ACT_DIM < <("$PY" -c "
 from sim_bridge.tasks import make_task
 t = make_task('$TASK'); print(t.obs_dim, t.act_dim)")
+
+# --secure (issue 11): the keystore of this run, and the settings every node gets from it.
+ARB_SEC=()
+NOV_SEC=()
+SEC_ENV=()
+if [[ $SECURE -eq 1 ]]; then
+    KS="$OUT/keystore"
+    POLICY="$ROOT/config/security_policy_mixed.yaml"
+    "$BAGGER" security create-keystore "$KS" --policy "$POLICY" >/dev/null
+    for enclave in /bagger_arbiter /bagger_novice; do
+        "$BAGGER" security create-enclave "$KS" "$enclave" --policy "$POLICY" >/dev/null
+    done
+    # DDS Security stays off here: the Python peers cannot do it, and rustdds 0.15 delivers no
+    # data from an unauthenticated participant even on a topic the governance leaves open
+    # (tests/security_dds.rs, mixed_graph), so a secure arbiter could not hear the sim. The
+    # enclaves are made all the same; BAGGER_SECURE_DDS=1 turns it on for the bagger nodes
+    # (for a graph whose every peer can join).
+    export BAGGER_COMMAND_KEY="$KS/private/command_mac.key"
+    if [[ "${BAGGER_SECURE_DDS:-0}" == 1 ]]; then
+        export ROS_SECURITY_KEYSTORE="$KS" ROS_SECURITY_STRATEGY=Enforce
+        SEC_ENV=(env ROS_SECURITY_ENABLE=true)
+    fi
+    ARB_SEC=(--enclave /bagger_arbiter -p allow_runtime_params:=false
+             -p "pinned_publishers:=observation=/sim_bridge,episode=/sim_bridge,expert/command=/expert,novice/command=/bagger_novice")
+    NOV_SEC=(--enclave /bagger_novice)
+    echo "[demo] secure: keystore $KS (publisher pinning, tagged commands, no run-time parameters; DDS Security $([[ ${#SEC_ENV[@]} -gt 0 ]] && echo on || echo 'off: see README Security'))"
+fi
 
 PIDS=()
 NAMES=()
@@ -155,8 +188,8 @@ ROS=(--ros-args --params-file "$PARAMS" -p "mode:=$MODE" -p "seed:=$SEED"
 echo "[demo] $TASK, $EPISODES episodes, $MODE, io $IO, expert $EXPERT; run directory $OUT"
 
 start_nodes() {
-    spawn arbiter "$BAGGER" arbiter --record-dir "$OUT/record" "${ROS[@]}" "${EXTRA[@]}"
-    spawn novice "$BAGGER" novice --ros-args --params-file "$PARAMS"
+    spawn arbiter "${SEC_ENV[@]}" "$BAGGER" arbiter --record-dir "$OUT/record" "${ROS[@]}" "${ARB_SEC[@]}" "${EXTRA[@]}"
+    spawn novice "${SEC_ENV[@]}" "$BAGGER" novice --ros-args --params-file "$PARAMS" "${NOV_SEC[@]}"
     if [[ "$IO" == standard ]]; then
         spawn expert "$PY" -m sim_bridge expert --task "$TASK" --io standard
     else

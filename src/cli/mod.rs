@@ -5,6 +5,7 @@ pub mod export;
 pub mod novice;
 pub mod recover;
 pub mod replay;
+pub mod security;
 pub mod train;
 
 use std::path::PathBuf;

@@ -12,9 +12,10 @@ use ros2_client::{Context, Node, NodeOptions, ParameterValue, Publisher, Subscri
 use tokio::sync::mpsc;
 
 use super::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob, TrainResult};
-use super::arbiter_params::{check_runtime, param_specs, Settings};
+use super::arbiter_params::{check_runtime_allowed, param_specs, Settings};
 use super::args::{NodeIdentity, Remap, RosArgs};
 use super::params::ParamSet;
+use super::pinning::{Held, PinnedInputs};
 use super::recorder::RecorderTopics;
 use super::standard_dds::{StdEvent, StdPublisher, StdSide};
 use super::standard_io::{Io, StandardConfig, Tick};
@@ -50,6 +51,8 @@ struct DdsOutputs {
     last_status: Option<ArbiterStatus>,
     last_policy: Option<PolicyUpdate>,
     last_handover: Option<Handover>,
+    /// Tags each command for robots without DDS Security (`BAGGER_COMMAND_KEY`).
+    mac: Option<crate::security::command_mac::CommandMac>,
 }
 
 struct Pubs {
@@ -83,10 +86,15 @@ impl DdsOutputs {
 }
 
 impl Outputs for DdsOutputs {
-    fn command(&mut self, c: Command) {
+    fn command(&mut self, mut c: Command) {
         if let Some(p) = &self.pubs.std_command {
             p.publish(&c.data);
-        } else if let Err(e) = self.pubs.command.publish(c) {
+            return;
+        }
+        if let Some(Err(e)) = self.mac.as_ref().map(|m| m.sign(&mut c)) {
+            log::error!("tagging a command: {e}");
+        }
+        if let Err(e) = self.pubs.command.publish(c) {
             log::error!("publishing a command: {e:?}");
         }
     }
@@ -310,6 +318,14 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         log::warn!("{origin}: {name} is not a parameter of {NODE_NAME}; ignored");
     }
     let settings = Settings::from_params(&params)?;
+    let allow_runtime = settings.allow_runtime_params;
+    let mut pins = super::pinning::Pinning::parse(&settings.pinned_publishers)
+        .map(PinnedInputs::new)
+        .map_err(|e| RosError::Config(format!("pinned_publishers: {e}")))?;
+    // The in-process novice: nobody publishes novice/command, so with pinning on nobody may.
+    if !pins.is_empty() && settings.novice_in_process {
+        pins.deny("novice/command");
+    }
     // Everything read from disk before DDS starts: a bad file costs no participant.
     let resume = opts.resume.as_deref().map(resume).transpose()?;
     let model = match &opts.model {
@@ -340,7 +356,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 if initial.get(name) == Some(v) {
                     return Ok(());
                 }
-                check_runtime(name, v)
+                check_runtime_allowed(allow_runtime, name, v)
             }))
             .parameter_set_action(Box::new(move |name, v| {
                 tx.send((name.to_owned(), v.clone()))
@@ -386,6 +402,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         last_status: None,
         last_policy: None,
         last_handover: None,
+        mac: crate::security::command_mac::CommandMac::from_env()?,
     };
     arb.start(&mut out);
     let expert_topic = match &std_names {
@@ -481,6 +498,10 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
 
     // The streams borrow this DDS side: they end before it closes.
     {
+        // Publisher pinning (issue 11): the graph, and each input's writer checked against it.
+        let graph = super::graph::discovery_subscription(&dds.ctx, &mut dds.node)?;
+        let graph_stream = graph.async_stream();
+        tokio::pin!(graph_stream);
         let obs_stream = dds.obs.async_stream();
         tokio::pin!(obs_stream);
         let novice_stream = dds.novice.async_stream();
@@ -516,6 +537,12 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 _ = &mut ctrl_c => break,
                 // Episode events first: a START ready together with its first observation is
                 // handled before it.
+                Some(Ok((g, _))) = graph_stream.next(), if !pins.is_empty() => {
+                    let (participant, nodes) = super::graph::participant_nodes(&g);
+                    for h in pins.on_participant(participant, &nodes) {
+                        deliver(h, front.as_mut(), &mut arb, &mut out);
+                    }
+                }
                 Some(ev) = next_std(&mut std_events) => {
                     if let (Some(f), Some(side)) = (front.as_mut(), dds.std.as_ref()) {
                         on_std_event(f, side, &mut arb, ev, &mut out);
@@ -527,10 +554,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                     }
                 }
                 Some(r) = episode_stream.next() => match r {
-                    Ok((ev, _)) => match front.as_mut() {
-                        Some(f) => f.on_episode(&mut arb, ev, Instant::now(), &mut out),
-                        None => arb.on_episode(ev, Instant::now(), &mut out),
-                    },
+                    Ok((ev, i)) => pinned(&mut pins, Held::Episode(ev), &i, front.as_mut(), &mut arb, &mut out),
                     Err(e) => arb.on_malformed("episode event", &e),
                 },
                 // Commands before observations: after a stall (a descheduled process), a
@@ -538,15 +562,15 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 // commands, already received, were read (measured: 12 % fallbacks at 500 Hz,
                 // benches/latency). Commands for steps not observed yet wait in the early buffer.
                 Some(r) = expert_stream.next() => match r {
-                    Ok((c, _)) => arb.on_expert(c, Instant::now(), &mut out),
+                    Ok((c, i)) => pinned(&mut pins, Held::Expert(c), &i, front.as_mut(), &mut arb, &mut out),
                     Err(e) => arb.on_malformed("expert command", &e),
                 },
                 Some(r) = novice_stream.next() => match r {
-                    Ok((c, _)) => arb.on_novice(c, Instant::now(), &mut out),
+                    Ok((c, i)) => pinned(&mut pins, Held::Novice(c), &i, front.as_mut(), &mut arb, &mut out),
                     Err(e) => arb.on_malformed("novice command", &e),
                 },
                 Some(r) = obs_stream.next() => match r {
-                    Ok((o, _)) => arb.on_observation(o, Instant::now(), &mut out),
+                    Ok((o, i)) => pinned(&mut pins, Held::Observation(o), &i, front.as_mut(), &mut arb, &mut out),
                     Err(e) => arb.on_malformed("observation", &e),
                 },
                 _ = sleep => match front.as_mut() {
@@ -555,7 +579,15 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 },
                 Some(t) = train_rx.recv() => arb.on_trained(t, &mut out),
                 Some((name, v)) = param_rx.recv() => arb.on_parameter(&name, &v),
-                _ = diag_tick.tick() => arb.on_tick(Instant::now(), &mut out),
+                _ = diag_tick.tick() => {
+                    arb.on_tick(Instant::now(), &mut out);
+                    if !pins.is_empty() {
+                        out.diagnostics(DiagnosticArray {
+                            header: crate::msgs::Header::now(""),
+                            status: vec![pins.diagnostic(&fqn)],
+                        });
+                    }
+                }
                 _ = &mut late_match, if !expert_matched => {
                     expert_matched = true;
                     log::warn!(
@@ -569,6 +601,40 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     arb.shutdown(Instant::now(), &mut out);
     dds.close(out.pubs).await;
     Ok(())
+}
+
+/// One input sample through publisher pinning: delivered, held until the graph names its
+/// permitted node, or dropped (counted).
+fn pinned(
+    pins: &mut PinnedInputs,
+    h: Held,
+    info: &ros2_client::MessageInfo,
+    front: Option<&mut StandardFront>,
+    arb: &mut ArbiterNode,
+    out: &mut DdsOutputs,
+) {
+    if let Some(h) = pins.on_sample(h, info.publisher_gid().to_bytes16()) {
+        deliver(h, front, arb, out);
+    }
+}
+
+/// An accepted input sample to the node (an episode event through the io-standard front).
+fn deliver(
+    h: Held,
+    front: Option<&mut StandardFront>,
+    arb: &mut ArbiterNode,
+    out: &mut DdsOutputs,
+) {
+    let now = Instant::now();
+    match h {
+        Held::Episode(ev) => match front {
+            Some(f) => f.on_episode(arb, ev, now, out),
+            None => arb.on_episode(ev, now, out),
+        },
+        Held::Observation(o) => arb.on_observation(o, now, out),
+        Held::Expert(c) => arb.on_expert(c, now, out),
+        Held::Novice(c) => arb.on_novice(c, now, out),
+    }
 }
 
 /// The next io-standard input (never, in bagger io).
