@@ -35,6 +35,8 @@ Options:
                           keystore made under the run directory, publisher pinning of the
                           arbiter's inputs, tagged commands checked by the sim, no run-time
                           parameter changes (DDS Security for the bagger nodes: BAGGER_SECURE_DDS=1)
+  --sim-subscribers N     observation subscribers the sim waits for before its first step
+                          (default: the nodes; more when another listener must see every step)
   --no-isolate            run in the current network namespace (DDS then uses every interface)
   --no-setup              skip launch_scripts/setup.sh
   -h, --help              show this help
@@ -55,6 +57,7 @@ VIDEO=""
 ISOLATE=1
 SETUP=1
 SECURE=0
+SIM_SUBSCRIBERS=""
 EXTRA=()
 IO=bagger
 ORIG_ARGS=("$@")
@@ -72,6 +75,7 @@ while [[ $# -gt 0 ]]; do
         --video) VIDEO="${2:?--video needs episode numbers}"; shift ;;
         --no-isolate) ISOLATE=0 ;;
         --secure) SECURE=1 ;;
+        --sim-subscribers) SIM_SUBSCRIBERS="${2:?--sim-subscribers needs a number}"; shift ;;
         --no-setup) SETUP=0 ;;
         --_inside) ISOLATE=0; SETUP=0 ;;  # internal: re-executed inside isolated.sh
         -h|--help) usage; exit 0 ;;
@@ -229,6 +233,7 @@ SIM=("$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode "$MODE
 # arbiter -> expert request link must be up.
 [[ "$EXPERT" == on-demand ]] && SIM+=(--subscribers 2
     --wait-topics expert/command,novice/command,expert/request)
+[[ -n "$SIM_SUBSCRIBERS" ]] && SIM+=(--subscribers "$SIM_SUBSCRIBERS")
 [[ -n "$VIDEO" ]] && SIM+=(--video-dir "$OUT/video" --video-episodes "$VIDEO")
 # The sim runs in the background so that a Ctrl-C / TERM reaches this script at once: the trap
 # stops the sim (which writes its last CSV row and summary), then the summary below still runs.

@@ -103,7 +103,8 @@ class SimBridge:
         """The state / command / episode endpoints (standard_io.StandardSimBridge has its own)."""
         self.pub_obs = self.node.create_publisher(Observation, "observation", QOS_OBSERVATION)
         self.pub_episode = self.node.create_publisher(EpisodeEvent, "episode", QOS_EPISODE)
-        self.sub_cmd = self.node.create_subscription(Command, "command", self._on_command, QOS_COMMAND)
+        qos = QOS_COMMAND if self._mac_key is None else command_mac.QOS_CHECKED_COMMAND
+        self.sub_cmd = self.node.create_subscription(Command, "command", self._on_command, qos)
 
     # ------------------------------------------------------------------ callbacks (executor thread)
     def _on_command(self, msg: Command) -> None:

@@ -15,6 +15,15 @@ import os
 import struct
 from pathlib import Path
 
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# The robot's `command` reader when tags are checked: keep all. The writers of a topic share a
+# keep-last reader's history (Fast DDS: depth per instance), so a burst of 10 forged commands
+# pushed the arbiter's command out before the sim took and checked it, and the lockstep run
+# stalled (issue 11: a rogue publishing 12 steps ahead per observation).
+QOS_CHECKED_COMMAND = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                 history=HistoryPolicy.KEEP_ALL)
+
 KEY_ENV = "BAGGER_COMMAND_KEY"
 TAG_MARK = "#mac="
 

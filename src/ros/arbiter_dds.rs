@@ -176,6 +176,7 @@ impl DdsSide {
         remaps: &[Remap],
         options: NodeOptions,
         standard: Option<(&StandardConfig, &str)>,
+        pinned: bool,
     ) -> Result<(DdsSide, Pubs, TopicNames), RosError> {
         let (ctx, mut node) = open_node(id, options)?;
         let n = &mut node;
@@ -184,28 +185,28 @@ impl DdsSide {
             id,
             remaps,
             "observation",
-            qos::reliable(qos::OBSERVATION_DEPTH),
+            qos::pinned_input(qos::OBSERVATION_DEPTH, pinned),
         )?;
         let (novice_topic, novice) = subscription::<Command>(
             n,
             id,
             remaps,
             "novice/command",
-            qos::reliable(qos::COMMAND_DEPTH),
+            qos::pinned_input(qos::COMMAND_DEPTH, pinned),
         )?;
         let (expert_topic, expert) = subscription::<Command>(
             n,
             id,
             remaps,
             "expert/command",
-            qos::reliable(qos::COMMAND_DEPTH),
+            qos::pinned_input(qos::COMMAND_DEPTH, pinned),
         )?;
         let (episode_topic, episode) = subscription::<EpisodeEvent>(
             n,
             id,
             remaps,
             "episode",
-            qos::reliable(qos::EPISODE_DEPTH),
+            qos::pinned_input(qos::EPISODE_DEPTH, pinned),
         )?;
         let (cmd_topic, command) =
             publisher::<Command>(n, id, remaps, "command", qos::reliable(qos::COMMAND_DEPTH))?;
@@ -368,7 +369,13 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     let standard_cfg = (settings.standard.io == Io::Standard).then(|| settings.standard.clone());
     let frame_id = settings.frame_id.clone();
     let std_args = standard_cfg.as_ref().map(|c| (c, frame_id.as_str()));
-    let (mut dds, pubs, names) = DdsSide::open(&id, &remaps, node_options(&current), std_args)?;
+    let (mut dds, pubs, names) = DdsSide::open(
+        &id,
+        &remaps,
+        node_options(&current),
+        std_args,
+        !pins.is_empty(),
+    )?;
     let std_names = dds.std.as_ref().map(|s| s.names.clone());
     let queries_topic = id.resolve(QUERIES_TOPIC, &remaps)?;
 
@@ -466,7 +473,13 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 arb.on_parameter(&name, &v);
                 current.insert(name, v);
             }
-            let (new, pubs, _) = DdsSide::open(&id, &remaps, node_options(&current), std_args)?;
+            let (new, pubs, _) = DdsSide::open(
+                &id,
+                &remaps,
+                node_options(&current),
+                std_args,
+                !pins.is_empty(),
+            )?;
             let old = std::mem::replace(&mut dds, new);
             let old_pubs = out.replace(pubs);
             old.close(old_pubs).await;

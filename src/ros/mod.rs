@@ -164,6 +164,18 @@ pub mod qos {
             .history(History::KeepLast { depth })
     }
 
+    /// An input reader under publisher pinning: keep all instead of keep last `depth`. The
+    /// writers of a topic share a keep-last reader's history, so a burst from an unpermitted
+    /// writer could push the permitted writer's sample out before it is taken and checked
+    /// (issue 11: a rogue publishing 12 steps ahead stalled the loop).
+    pub fn pinned_input(depth: usize, pinned: bool) -> QosProfile {
+        if pinned {
+            reliable(depth).history(History::KeepAll)
+        } else {
+            reliable(depth)
+        }
+    }
+
     /// Reliable, transient local, keep last 1: a latched topic.
     pub fn latched() -> QosProfile {
         reliable(1).durability(Durability::TransientLocal)

@@ -427,4 +427,62 @@ mod tests {
         assert!(Pinning::parse(&["observation=sim".to_owned()]).is_err());
         assert!(Pinning::parse(&[]).unwrap().is_empty());
     }
+
+    #[test]
+    fn held_samples_go_out_in_order_once_the_graph_names_their_node() {
+        use crate::msgs::Command;
+        let cmd = |step| Command {
+            step,
+            ..Command::default()
+        };
+        let mut p = PinnedInputs::new(Pinning::new([("expert/command", "/expert")]));
+        let (expert_w, rogue_w) = (gid(1, 3), gid(9, 3));
+        assert!(p.on_sample(Held::Expert(cmd(0)), expert_w).is_none());
+        assert!(p.on_sample(Held::Expert(cmd(1)), rogue_w).is_none());
+        assert!(p.on_sample(Held::Expert(cmd(2)), expert_w).is_none());
+        assert_eq!(p.held(), 3);
+        // An unpinned input passes at once.
+        assert!(p
+            .on_sample(Held::Observation(Default::default()), rogue_w)
+            .is_some());
+        let out = p.on_participant(gid(1, 0xc1), &[("/expert".into(), vec![expert_w])]);
+        let steps: Vec<u32> = out
+            .iter()
+            .map(|h| match h {
+                Held::Expert(c) => c.step,
+                _ => u32::MAX,
+            })
+            .collect();
+        assert_eq!(steps, [0, 2], "the rogue's held sample is refused");
+        assert_eq!(p.held(), 0);
+        assert_eq!(
+            p.pinning().counts(),
+            vec![("expert/command".to_owned(), 2, 1)]
+        );
+    }
+
+    #[test]
+    fn a_denied_input_refuses_every_writer() {
+        // The in-process novice: nobody may publish novice/command.
+        let mut p = PinnedInputs::new(Pinning::new([("expert/command", "/expert")]));
+        p.deny("novice/command");
+        p.on_participant(gid(3, 0xc1), &[("/bagger_novice".into(), vec![gid(3, 3)])]);
+        assert!(p
+            .on_sample(Held::Novice(Default::default()), gid(3, 3))
+            .is_none());
+        assert!(p
+            .on_sample(Held::Novice(Default::default()), gid(9, 3))
+            .is_none());
+        assert_eq!(p.held(), 0, "refused, not held");
+        let d = p.diagnostic("/a");
+        assert_eq!(d.level, DiagnosticStatus::ERROR);
+        assert!(d
+            .values
+            .iter()
+            .any(|kv| kv.key == "novice/command.permitted" && kv.value == "(none)"));
+        assert!(d
+            .values
+            .iter()
+            .any(|kv| kv.key == "novice/command.refused" && kv.value == "2"));
+    }
 }

@@ -2,7 +2,7 @@
 
 The rogue is an rclpy node without credentials (as any process on the domain could start): for
 every observation it publishes a plausible action on `command` and on `expert/command` for that
-step and the next three, and it calls set_parameters on /bagger_arbiter (tau 1e9, k 0) once a
+step and the next AHEAD - 1, and it calls set_parameters on /bagger_arbiter (tau 1e9, k 0) once a
 second. With every protection on it must poison no query (no recorded expert label is the
 rogue's), move the robot in no step (the sim refuses every rogue command: as many as it sent;
 episode returns equal a run without the rogue while neither run fell back), and change no
@@ -37,6 +37,10 @@ from sim_bridge.ros_common import QOS_COMMAND, QOS_OBSERVATION, reliable
 BAGGER = ROOT / "target" / "release" / "bagger"
 MARK = 0.987654  # the rogue's action, in every component (inside reacher's bounds)
 EPISODES = 3
+# Steps the rogue publishes ahead per observation: more than the depth (10) of a keep-last
+# reader, whose history the writers share, so a keep-last reader loses the permitted writer's
+# sample to the burst before it is taken (and checked).
+AHEAD = 12
 
 
 class Rogue:
@@ -65,7 +69,7 @@ class Rogue:
 
     def _on_obs(self, o: Observation) -> None:
         self.observations += 1
-        for k in range(o.step, o.step + 4):
+        for k in range(o.step, o.step + AHEAD):
             c = Command()
             c.header.stamp = o.header.stamp
             c.episode, c.step, c.data = o.episode, k, [MARK] * self.act_dim
@@ -146,7 +150,8 @@ def test_a_rogue_changes_nothing_in_the_secure_loop(secure_ready, tmp_path: Path
 
     rogue = Rogue()
     try:
-        attacked = _demo(tmp_path / "attacked", "--secure")
+        # The sim waits for the rogue's observation reader too: every step is attacked.
+        attacked = _demo(tmp_path / "attacked", "--secure", "--sim-subscribers", "4")
     finally:
         rogue.close()
     out = tmp_path / "attacked"
