@@ -144,14 +144,20 @@ def test_enforce_without_a_keystore_refuses_to_start(secure_ready, tmp_path: Pat
     assert "refusing to start unsecured" in r.stderr, r.stderr
 
 
-def test_a_rogue_changes_nothing_in_the_secure_loop(secure_ready, tmp_path: Path) -> None:
-    clean = _demo(tmp_path / "clean", "--secure")
+@pytest.mark.parametrize("expert", ["stream", "on-demand"])
+def test_a_rogue_changes_nothing_in_the_secure_loop(secure_ready, tmp_path: Path,
+                                                     expert: str) -> None:
+    # On demand the arbiter asks the expert (expert/request) and pinning checks its answers on
+    # expert/command; the expert then has no observation reader (the sim waits for one fewer).
+    mode = ("--expert", expert)
+    readers = 3 if expert == "on-demand" else 4
+    clean = _demo(tmp_path / "clean", "--secure", *mode)
     assert clean.returncode == 0, clean.stdout[-3000:] + clean.stderr[-3000:]
 
     rogue = Rogue()
     try:
         # The sim waits for the rogue's observation reader too: every step is attacked.
-        attacked = _demo(tmp_path / "attacked", "--secure", "--sim-subscribers", "4")
+        attacked = _demo(tmp_path / "attacked", "--secure", *mode, "--sim-subscribers", str(readers))
     finally:
         rogue.close()
     out = tmp_path / "attacked"
