@@ -193,19 +193,33 @@ if [[ $DO_RUST -eq 1 ]]; then
         else die "cargo not found: install Rust (rustup) >= 1.88, or run with --no-rust"; fi
     fi
     # cargo is its own stamp: a no-op build takes well under a second.
-    # DDS Security (rustdds's `security` feature, `bagger security`) links OpenSSL: the
-    # system's (Debian: libssl-dev + pkg-config), else built from source by the
-    # `vendored-openssl` feature, which needs perl and make (and takes minutes more).
+    # DDS Security (rustdds's `security` feature, `bagger security`, the command tags) links
+    # OpenSSL, in every build: the system's (Debian: libssl-dev + pkg-config; installed here
+    # with apt-get when missing and this runs as root), else built from source by the
+    # `vendored-openssl` feature (needs perl and make; minutes more). The choice goes to
+    # build/cargo-features, which launch_scripts/test.sh passes to clippy and cargo test.
+    have_ssl() { [[ -n "${OPENSSL_DIR:-}" ]] || { command -v pkg-config >/dev/null 2>&1 && pkg-config --exists openssl; }; }
+    if ! have_ssl && [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null 2>&1; then
+        say "no system OpenSSL: apt-get install libssl-dev pkg-config"
+        mkdir -p "$BUILD"
+        { apt-get install -y -q --no-install-recommends libssl-dev pkg-config \
+            || { apt-get update -q && apt-get install -y -q --no-install-recommends libssl-dev pkg-config; }; } \
+            >"$BUILD/apt-openssl.log" 2>&1 || say "apt-get failed (log: $BUILD/apt-openssl.log)"
+    fi
     CARGO_ARGS=(build --release)
-    if [[ -n "${OPENSSL_DIR:-}" ]] || { command -v pkg-config >/dev/null 2>&1 && pkg-config --exists openssl; }; then
+    FEATURES=""
+    if have_ssl; then
         :
     elif command -v perl >/dev/null 2>&1 && command -v make >/dev/null 2>&1 \
         && perl -MFindBin -MIPC::Cmd -MFile::Compare -e1 >/dev/null 2>&1; then
         say "no system OpenSSL (libssl-dev, pkg-config): building OpenSSL from source (feature vendored-openssl)"
-        CARGO_ARGS+=(--features vendored-openssl)
+        FEATURES="--features=vendored-openssl"
+        CARGO_ARGS+=("$FEATURES")
     else
         die "bagger links OpenSSL for DDS Security and found neither a system OpenSSL (pkg-config openssl) nor perl + make to build one. Install one of: 'apt-get install libssl-dev pkg-config' (Debian/Ubuntu), or 'apt-get install perl make' (then setup.sh builds OpenSSL itself)"
     fi
+    mkdir -p "$BUILD"
+    echo "$FEATURES" >"$BUILD/cargo-features"
     say "building the Rust binary (cargo ${CARGO_ARGS[*]})"
     [[ $QUIET -eq 1 ]] && CARGO_ARGS+=(-q)
     ( cd "$ROOT" && "$CARGO" "${CARGO_ARGS[@]}" ) \

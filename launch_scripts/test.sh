@@ -70,6 +70,8 @@ if [[ $DO_SETUP -eq 1 ]]; then
 fi
 
 CARGO="${CARGO:-$(command -v cargo || echo "$HOME/.cargo/bin/cargo")}"
+# The OpenSSL choice setup.sh made (empty, or --features=vendored-openssl): the same build.
+read -r -a FEATURES < <(cat "$ROOT/build/cargo-features" 2>/dev/null || true) || true
 if [[ $DO_CHECKS -eq 1 ]]; then
     section "checks: cargo fmt, clippy, ruff, mypy"
     check() {
@@ -85,7 +87,7 @@ if [[ $DO_CHECKS -eq 1 ]]; then
     }
     check "cargo fmt --check" "cargo fmt" "$CARGO" fmt --check
     check "cargo clippy --all-targets -- -D warnings" "the warnings above" \
-        "$CARGO" clippy --quiet --all-targets -- -D warnings
+        "$CARGO" clippy --quiet --all-targets "${FEATURES[@]}" -- -D warnings
     check "ruff check" ".venv/bin/ruff check --fix, or by hand" "$ROOT/.venv/bin/ruff" check --quiet .
     check "mypy sim_bridge" "the errors above" bash -c 'cd sim_bridge && ../.venv/bin/mypy --no-error-summary'
 fi
@@ -93,8 +95,8 @@ if [[ $DO_CARGO -eq 1 ]]; then
     section "cargo test"
     [[ -x "$CARGO" ]] || { echo "[test] cargo not found (install Rust >= 1.88)" >&2; exit 1; }
     # Building needs crates.io (outside the namespace); running may start DDS (inside it).
-    if ( cd "$ROOT" && "$CARGO" test --no-run --quiet 2>&1 | tee "$LOGS/cargo-build.log" ); then
-        ( cd "$ROOT" && "$ISO" "$CARGO" test --no-fail-fast 2>&1 | tee "$LOGS/cargo-test.log" )
+    if ( cd "$ROOT" && "$CARGO" test --no-run --quiet "${FEATURES[@]}" 2>&1 | tee "$LOGS/cargo-build.log" ); then
+        ( cd "$ROOT" && "$ISO" "$CARGO" test --no-fail-fast "${FEATURES[@]}" 2>&1 | tee "$LOGS/cargo-test.log" )
         rc=${PIPESTATUS[0]}
         [[ $rc -eq 0 ]] || FAILED+=("cargo test (exit $rc)")
         # cargo prints one "test result:" line per test binary; keep them for the summary.
