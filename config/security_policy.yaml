@@ -10,8 +10,11 @@ common:
 
 enclaves:
   /bagger_arbiter:
-    publish: [command, decision, queries, arbiter/status, novice/policy, expert/request, /diagnostics]
-    subscribe: [observation, episode, novice/command, expert/command]
+    publish: [command, decision, queries, arbiter/status, novice/policy, expert/request,
+              arbiter/handover, /diagnostics,
+              /forward_effort_controller/commands]   # io standard (config/ros2_control_example.yaml)
+    subscribe: [observation, episode, novice/command, expert/command,
+                /joint_states, novice/commands, expert/commands, episode_return]   # io standard
     serve: ["/bagger_arbiter/*"]   # its parameter services answer the operator only
   /bagger_novice:
     publish: [novice/command]
@@ -19,7 +22,7 @@ enclaves:
     serve: ["/bagger_novice/*"]
   /bagger_expert:
     publish: [expert/command]
-    subscribe: [observation, expert/request]
+    subscribe: [observation, expert/request, arbiter/handover]
   /bagger_sim:
     publish: [observation, episode]
     subscribe: [command, decision, arbiter/status]

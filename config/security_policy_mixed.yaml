@@ -7,7 +7,7 @@
 # expert/command) and the command tag the sim checks (command). See README "Security".
 
 open_topics: [observation, episode, command, expert/command, decision, arbiter/status,
-              /diagnostics, /rosout, /parameter_events]
+              expert/request, arbiter/handover, /diagnostics, /rosout, /parameter_events]
 
 common:
   publish: [/rosout, /parameter_events]
@@ -15,8 +15,11 @@ common:
 
 enclaves:
   /bagger_arbiter:
-    publish: [command, decision, queries, arbiter/status, novice/policy, expert/request, /diagnostics]
-    subscribe: [observation, episode, novice/command, expert/command]
+    publish: [command, decision, queries, arbiter/status, novice/policy, expert/request,
+              arbiter/handover, /diagnostics,
+              /forward_effort_controller/commands]   # io standard (config/ros2_control_example.yaml)
+    subscribe: [observation, episode, novice/command, expert/command,
+                /joint_states, novice/commands, expert/commands, episode_return]   # io standard
     serve: ["/bagger_arbiter/*"]
   /bagger_novice:
     publish: [novice/command]
@@ -24,7 +27,7 @@ enclaves:
     serve: ["/bagger_novice/*"]
   /bagger_expert:
     publish: [expert/command]
-    subscribe: [observation, expert/request]
+    subscribe: [observation, expert/request, arbiter/handover]
   /bagger_sim:
     publish: [observation, episode]
     subscribe: [command, decision, arbiter/status]

@@ -81,7 +81,9 @@ def loop_once(tmp: Path, secure: bool, episodes: int) -> tuple[list[float], floa
     try:
         t0 = time.monotonic()
         r = subprocess.run([str(ROOT / "launch_scripts/demo.sh"), "--no-setup", "--task", "reacher",
-                            "--episodes", str(episodes), "--out", str(out)]
+                            "--episodes", str(episodes), "--out", str(out),
+                            # the sim waits for the monitor's reader too: it sees every step
+                            "--sim-subscribers", "4"]
                            + (["--secure"] if secure else []),
                            capture_output=True, text=True, timeout=900)
         wall = time.monotonic() - t0

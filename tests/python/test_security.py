@@ -144,6 +144,35 @@ def test_enforce_without_a_keystore_refuses_to_start(secure_ready, tmp_path: Pat
     assert "refusing to start unsecured" in r.stderr, r.stderr
 
 
+def test_the_shipped_policy_lets_the_arbiter_start_secure(secure_ready, tmp_path: Path) -> None:
+    # Every topic the arbiter opens must be granted (a topic main added without a grant made
+    # rustdds refuse to create it: "Not allowed to create the topic rt/arbiter/handover").
+    ks, pol = tmp_path / "ks", str(ROOT / "config/security_policy.yaml")
+    for args in (["create-keystore", str(ks)], ["create-enclave", str(ks), "/bagger_arbiter"]):
+        subprocess.run([str(BAGGER), "security", *args, "--policy", pol], check=True,
+                       capture_output=True)
+    env = dict(os.environ, ROS_SECURITY_ENABLE="true", ROS_SECURITY_STRATEGY="Enforce",
+               ROS_SECURITY_KEYSTORE=str(ks), RUST_BACKTRACE="0")
+    log = tmp_path / "arbiter.log"
+    for mode in ("stream", "on_demand"):
+        with log.open("w") as f:
+            p = subprocess.Popen([str(BAGGER), "arbiter", "--ros-args", "--params-file",
+                                  str(ROOT / "config/reacher.yaml"), "-p", "startup_wait_ms:=0.0",
+                                  "-p", f"expert_mode:={mode}", "--enclave", "/bagger_arbiter"],
+                                 stdout=f, stderr=subprocess.STDOUT, env=env)
+            try:
+                t0 = time.monotonic()
+                while p.poll() is None and " up: " not in log.read_text() \
+                        and time.monotonic() - t0 < 30:
+                    time.sleep(0.1)
+                text = log.read_text()
+            finally:
+                p.terminate()
+                p.wait(timeout=10)
+        assert "DDS Security on: enclave /bagger_arbiter" in text, text[-3000:]
+        assert " up: " in text and "Not allowed" not in text, text[-3000:]
+
+
 @pytest.mark.parametrize("expert", ["stream", "on-demand"])
 def test_a_rogue_changes_nothing_in_the_secure_loop(secure_ready, tmp_path: Path,
                                                      expert: str) -> None:
