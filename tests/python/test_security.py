@@ -4,8 +4,9 @@ The rogue is an rclpy node without credentials (as any process on the domain cou
 every observation it publishes a plausible action on `command` and on `expert/command` for that
 step and the next AHEAD - 1, and it calls set_parameters on /bagger_arbiter (tau 1e9, k 0) once a
 second. With every protection on it must poison no query (no recorded expert label is the
-rogue's), move the robot in no step (the sim refuses every rogue command: as many as it sent;
-episode returns equal a run without the rogue while neither run fell back), and change no
+rogue's), move the robot in no step (the sim refuses the rogue's commands and applies one, the
+arbiter's, per step; episode returns equal a run without the rogue while the expert drives and
+neither run fell back), and change no
 parameter (every answer unsuccessful, the arbiter's /diagnostics keep tau and k). Also:
 ROS_SECURITY_STRATEGY=Enforce without a keystore refuses to start.
 
@@ -205,21 +206,34 @@ def test_a_rogue_changes_nothing_in_the_secure_loop(secure_ready, tmp_path: Path
     # No query poisoned: the arbiter dropped the rogue's expert/command samples (pinning).
     assert queries and not poisoned
     assert rogue.pinning_refused > 0, "the arbiter's /diagnostics report no refused samples"
-    # Every rogue sample was refused: on `command` by the sim (no valid tag), on
-    # `expert/command` by the arbiter (pinning). The rogue published as many on each.
+    # The rogue's samples were refused: on `command` by the sim (no valid tag), on
+    # `expert/command` by the arbiter (pinning). The rogue published as many on each; those of
+    # its last bursts can come after the sim or the arbiter's last report (seen under load:
+    # 1738 of 1776), so at most that many.
     assert refused_line, "the sim did not check command tags"
     sim_refused = int(refused_line[-1].split("authentication: ")[1].split()[0])
-    assert sim_refused == rogue.published // 2
-    assert rogue.pinning_refused == rogue.published // 2
-    # Same returns as without the rogue, episode by episode, where neither run fell back (the
-    # rogue's traffic can still delay the expert past expert_timeout_ms on a loaded machine:
-    # a fallback, never a rogue action, but then the episode and the model after it differ).
+    assert 0 < sim_refused <= rogue.published // 2
+    assert rogue.pinning_refused <= rogue.published // 2
     clean_rows, rows = _rows(tmp_path / "clean"), _rows(out)
     assert len(rows) == len(clean_rows) == EPISODES
+    # The robot moved only on the arbiter's commands: one applied command per step, no second
+    # (a rogue command that passed would be a duplicate, or one for a step without any).
+    for a in rows:
+        assert int(a["commands"]) == int(a["length"]) and int(a["duplicate_commands"]) == 0, a
+        assert int(a["invalid_commands"]) == 0, a
+    # Same returns as without the rogue, episode by episode, while the expert drives (novice
+    # steps 0) and neither run fell back. Once the novice acts, its commands come from whichever
+    # model version it holds at that step, and in lockstep the episode does not wait for the
+    # novice to receive the new policy: under load two runs of the same loop, rogue or not,
+    # differ there (seen: clean runs -3.348 and -4.496 in episode 2). Poisoning would show in
+    # D itself (checked above: no label is the rogue's).
     for c, a in zip(clean_rows, rows, strict=True):
-        if int(c["fallbacks"]) or int(a["fallbacks"]):
+        if int(c["fallbacks"]) or int(a["fallbacks"]) or int(c["novice_steps"]) \
+                or int(a["novice_steps"]):
             print(f"episode {a['episode']}: fallbacks clean {c['fallbacks']} attacked "
-                  f"{a['fallbacks']}: returns not compared from here on")
+                  f"{a['fallbacks']}, novice steps clean {c['novice_steps']} attacked "
+                  f"{a['novice_steps']}: returns {c['episode_return']} and {a['episode_return']}, "
+                  f"not compared from here on")
             break
         assert a["episode_return"] == c["episode_return"], (c, a)
     # No parameter changed: the services are protected (no answer) and the gate kept its values.
