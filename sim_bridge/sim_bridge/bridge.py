@@ -282,6 +282,8 @@ class SimBridge:
             if res.terminated:
                 terminated = True
                 break
+        distance = getattr(self.task, "distance", None)
+        final_distance = float(distance()) if callable(distance) else float("nan")
         self._publish_episode(EpisodeEvent.END, e, ret, length)
         version_after = 0
         if self.cfg.mode == "lockstep":
@@ -336,6 +338,7 @@ class SimBridge:
             object_off_table=safety.object_off_table,
             unsafe=int(safety.unsafe),
             wall_s=time.monotonic() - t0,
+            final_distance=final_distance,
         )
 
     # ------------------------------------------------------------------ rendering

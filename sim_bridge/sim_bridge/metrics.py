@@ -52,6 +52,9 @@ class EpisodeMetrics:
     object_off_table: int = 0
     unsafe: int = 0
     wall_s: float = 0.0
+    # The task's distance() after the episode's last step, where it has one (Reacher: fingertip
+    # to target, m; Pusher: object to goal on the table, m); NaN otherwise. Fleet success: < 0.02.
+    final_distance: float = float("nan")
 
     @property
     def expert_share(self) -> float:
