@@ -123,6 +123,7 @@ PARAMS="$ROOT/config/$TASK.yaml"
 [[ -n "$OUT" ]] || OUT="$ROOT/runs/$(date +%Y%m%d-%H%M%S)-fleet"
 mkdir -p "$OUT"
 OUT="$(cd "$OUT" && pwd)"
+: >"$OUT/pids"  # PID NAME of every process started here (they are all gone when fleet.sh exits)
 export ROS_LOG_DIR="$OUT/ros-log"
 export HOME="${HOME:-$OUT}"
 export PYTHONUNBUFFERED=1
@@ -222,6 +223,7 @@ spawn() {
     in_ns "$ns" "$@" >"$log" 2>&1 &
     PIDS+=("$!")
     NAMES+=("$name")
+    echo "$! $name" >>"$OUT/pids"
 }
 
 net_up
@@ -290,6 +292,7 @@ for ((i = 0; i < ROBOTS; i++)); do
         > >(trap '' INT; tee "$OUT/$r/sim.log" | grep --line-buffered -E 'episode [0-9]+:|ERROR|summary|stopped' \
             | sed -u -E "s/^[0-9:]+ sim_bridge INFO //; s/^/[$r] /") 2>&1 &
     SIM_PIDS+=("$!")
+    echo "$! sim($r)" >>"$OUT/pids"
 done
 
 T_START=$(date +%s.%N)
