@@ -243,13 +243,16 @@ for ((i = 0; i < ROBOTS; i++)); do ROBOT_NAMES+=("robot_$i"); done
 mkdir -p "$OUT/host"
 
 # The learner host: the experts, the allocator and the learner (fleet), or one expert per robot.
+EXPERT_LOGS=()
 if [[ $INDEPENDENT -eq 1 ]]; then
     for r in "${ROBOT_NAMES[@]}"; do
+        EXPERT_LOGS+=("$OUT/host/expert_$r.log")
         spawn host "expert($r)" "$OUT/host/expert_$r.log" \
             "$PY" -m sim_bridge expert --task "$TASK" --mode on-demand --ros-args -r "__ns:=/$r"
     done
 else
     for ((j = 0; j < EXPERTS; j++)); do
+        EXPERT_LOGS+=("$OUT/host/expert_$j.log")
         spawn host "expert_$j" "$OUT/host/expert_$j.log" \
             "$PY" -m sim_bridge expert --task "$TASK" --mode on-demand --ros-args -r "__ns:=/fleet/expert_$j"
     done
@@ -262,6 +265,16 @@ else
         --ros-args -r __ns:=/fleet -p "robots:=$ROBOTS" -p "record_dir:=$OUT/host/learner_record" \
         -p "seed:=$SEED" -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM"
 fi
+
+# wait_up LOG PATTERN: until LOG has PATTERN (the node is up), at most 120 s.
+wait_up() {
+    local _
+    for _ in $(seq 2400); do grep -q "$2" "$1" 2>/dev/null && return 0; sleep 0.05; done
+    echo "[fleet] no '$2' in $1 after 120 s" >&2
+}
+# The experts first (a Python start under load takes seconds): an arbiter that does not see its
+# expert's publisher within startup_wait_ms rebuilds its DDS side.
+for f in "${EXPERT_LOGS[@]}"; do wait_up "$f" "expert .* up"; done
 
 # The robots: an arbiter each (novice in process, expert on demand, through the allocator).
 LEARNER=()
@@ -279,10 +292,9 @@ done
 SIM_PIDS=()
 for ((i = 0; i < ROBOTS; i++)); do
     r="robot_$i"
-    for _ in $(seq 1200); do
-        grep -q " up: " "$OUT/$r/arbiter.log" 2>/dev/null && break
-        sleep 0.05
-    done
+    wait_up "$OUT/$r/arbiter.log" " up: "
+    n=$(grep -c "rebuilding its DDS side" "$OUT/$r/arbiter.log" 2>/dev/null || true)
+    [[ "${n:-0}" -gt 0 ]] && echo "[fleet] $r: its arbiter rebuilt its DDS side $n time(s) before it matched the expert side"
     grep -q "announcing anyway" "$OUT/$r/arbiter.log" 2>/dev/null \
         && echo "[fleet] $r: its arbiter announced without matching the expert side" >&2
     in_ns "$r" "$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode lockstep \
