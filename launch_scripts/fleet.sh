@@ -174,12 +174,20 @@ add_host() {
     ip -n "$name" route add 224.0.0.0/4 dev eth0
 }
 net_down() {
-    local n
+    local n pids
+    # Anything still running in a namespace made here was started here: TERM, then KILL.
+    for sig in TERM KILL; do
+        pids=()
+        for n in "${NSES[@]}"; do mapfile -t -O "${#pids[@]}" pids < <(ip netns pids "$n" 2>/dev/null); done
+        [[ ${#pids[@]} -eq 0 ]] && break
+        echo "[fleet] ${#pids[@]} process(es) left in the namespaces: $sig" >&2
+        kill "-$sig" "${pids[@]}" 2>/dev/null || true
+        sleep 2
+    done
     for n in "${NSES[@]}"; do ip netns del "$n" 2>/dev/null || true; done
     ip link del br0 2>/dev/null || true
     umount "$NETNS_DIR" 2>/dev/null || true
 }
-in_ns() { local n="$1"; shift; ip netns exec "$n" "$@"; }
 # net_stats SECONDS: what each namespace sent and received through its veth (the bridge-side
 # counters, swapped), as CSV, with the seconds the sims ran.
 net_stats() {
@@ -220,7 +228,8 @@ trap 'echo "[fleet] interrupted" >&2; exit 130' INT TERM
 # spawn NS NAME LOG CMD...: CMD in namespace NS, in the background, output to LOG.
 spawn() {
     local ns="$1" name="$2" log="$3"; shift 3
-    in_ns "$ns" "$@" >"$log" 2>&1 &
+    # exec: $! is the node itself (ip netns exec execs it too), so that TERM reaches it.
+    ( exec ip netns exec "$ns" "$@" ) >"$log" 2>&1 &
     PIDS+=("$!")
     NAMES+=("$name")
     echo "$! $name" >>"$OUT/pids"
@@ -297,10 +306,10 @@ for ((i = 0; i < ROBOTS; i++)); do
     [[ "${n:-0}" -gt 0 ]] && echo "[fleet] $r: its arbiter rebuilt its DDS side $n time(s) before it matched the expert side"
     grep -q "announcing anyway" "$OUT/$r/arbiter.log" 2>/dev/null \
         && echo "[fleet] $r: its arbiter announced without matching the expert side" >&2
-    in_ns "$r" "$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode lockstep \
+    ( exec ip netns exec "$r" "$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode lockstep \
         --seed "$((SEED + 1000 * i))" --csv "$OUT/$r/metrics.csv" --subscribers 1 \
         --wait-topics expert/command,expert/request --startup-timeout 120 \
-        --ros-args -r "__ns:=/$r" \
+        --ros-args -r "__ns:=/$r" ) \
         > >(trap '' INT; tee "$OUT/$r/sim.log" | grep --line-buffered -E 'episode [0-9]+:|ERROR|summary|stopped' \
             | sed -u -E "s/^[0-9:]+ sim_bridge INFO //; s/^/[$r] /") 2>&1 &
     SIM_PIDS+=("$!")

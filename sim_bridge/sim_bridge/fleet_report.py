@@ -30,6 +30,8 @@ SUCCESS_DISTANCE = 0.02  # m
 # The arbiter's per-episode line: `episode    3  return ...  idle 12 ...` (idle from the allocator's deferrals).
 _EPISODE_LINE = re.compile(r"\bepisode\s+(\d+)\s+return\b")
 _IDLE = re.compile(r"\bidle\s+(\d+)")
+# The expert's last line (sim_bridge expert, on stop): `[expert] expert on-demand: answered N, ... compute_s X`.
+_EXPERT = re.compile(r"answered (\d+),.*compute_s ([0-9.]+)")
 
 
 @dataclass
@@ -67,6 +69,17 @@ def idle_per_episode(log: Path) -> dict[int, int]:
         idle = _IDLE.search(line[m.end():])
         if idle:
             out[int(m.group(1))] = int(idle.group(1))
+    return out
+
+
+def expert_answers(host_dir: Path) -> dict[str, tuple[int, float]]:
+    """Each expert's answered requests and its compute seconds, from DIR/host/expert_*.log."""
+    out: dict[str, tuple[int, float]] = {}
+    for log in sorted(host_dir.glob("expert_*.log")):
+        found = _EXPERT.findall(log.read_text(errors="replace"))
+        if found:
+            n, secs = found[-1]
+            out[log.stem] = (int(n), float(secs))
     return out
 
 
@@ -112,6 +125,9 @@ class FleetSummary:
     safety_events: int
     return_mean: float
     steps: int
+    # From the experts' logs (-1: no expert printed its summary).
+    expert_answered: int = -1
+    expert_compute_s: float = float("nan")
 
 
 def summarize_fleet(robots: list[RobotSummary], experts: int, episodes: int) -> FleetSummary:
@@ -150,7 +166,8 @@ def fleet_line(f: FleetSummary) -> str:
         f"fleet: robots={f.robots} experts={f.experts} episodes={f.episodes} rohe={f.rohe:.3f} "
         f"queries={f.queries} idle_steps={f.idle_steps} safety_events={f.safety_events} "
         f"return_mean={f.return_mean:.3f} successes={f.successes} expert_actions={f.expert_actions} "
-        f"finished_episodes={f.finished_episodes} steps={f.steps}"
+        f"finished_episodes={f.finished_episodes} steps={f.steps} expert_answered={f.expert_answered} "
+        f"expert_compute_s={f.expert_compute_s:.3f}"
     )
 
 
@@ -205,6 +222,10 @@ def net_line(run_dir: Path) -> str | None:
 def report(run_dir: Path, n_robots: int, experts: int, episodes: int) -> tuple[list[RobotSummary], FleetSummary]:
     robots = [summarize_robot(run_dir / f"robot_{i}") for i in range(n_robots)]
     fleet = summarize_fleet(robots, experts, episodes)
+    answers = expert_answers(run_dir / "host")
+    if answers:
+        fleet.expert_answered = sum(n for n, _ in answers.values())
+        fleet.expert_compute_s = sum(t for _, t in answers.values())
     write_csv(run_dir / "fleet.csv", robots, fleet)
     return robots, fleet
 

@@ -75,6 +75,14 @@ def rows(path: Path) -> list[dict[str, str]]:
     return list(csv.DictReader(path.open()))
 
 
+def still_running(out: Path) -> list[tuple[str, str]]:
+    """The processes fleet.sh started (DIR/pids: PID NAME) that still run, and any naming DIR."""
+    started = [line.split(maxsplit=1) for line in (out / "pids").read_text().splitlines()]
+    left = [(pid, name) for pid, name in started if Path(f"/proc/{pid}").exists()]
+    return left + [(pid, "?") for pid in subprocess.run(["pgrep", "-f", str(out)], capture_output=True,
+                                                         text=True).stdout.split()]
+
+
 def test_independent_robots_reach_their_experts_across_the_bridge(tmp_path: Path) -> None:
     why = can_make_namespaces()
     if why:
@@ -102,6 +110,13 @@ def test_independent_robots_reach_their_experts_across_the_bridge(tmp_path: Path
         assert bags and all(b.stat().st_size > 0 for b in bags), r
         # The arbiter trained locally (the baseline): the second episode ran with model v1.
         assert int(got[1]["model_version"]) >= 1, got
+    # Each expert answered exactly its robot's requests (and printed its summary: it got the TERM).
+    answers = fleet_report.expert_answers(out / "host")
+    assert set(answers) == {f"expert_robot_{i}" for i in range(3)}, answers
+    for i in range(3):
+        calls = sum(int(x["expert_calls"]) for x in rows(out / f"robot_{i}" / "metrics.csv"))
+        assert answers[f"expert_robot_{i}"][0] == calls, (i, answers, calls)
+    assert not still_running(out), "every process fleet.sh started has stopped"
     net = {x["namespace"]: x for x in rows(out / "net.csv")}
     assert set(net) == {"host", "robot_0", "robot_1", "robot_2"}, net
     for ns, x in net.items():
@@ -136,11 +151,8 @@ def test_ctrl_c_stops_every_process_it_started(tmp_path: Path) -> None:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
     assert p.returncode != 0, stdout
-    started = [line.split(maxsplit=1) for line in (out / "pids").read_text().splitlines()]
-    assert len(started) >= 6, started  # 2 experts, 2 arbiters, 2 sims
-    left = [(pid, name) for pid, name in started if Path(f"/proc/{pid}").exists()]
-    left += [(pid, "?") for pid in subprocess.run(["pgrep", "-f", str(out)], capture_output=True,
-                                                   text=True).stdout.split()]
+    assert len((out / "pids").read_text().splitlines()) >= 6  # 2 experts, 2 arbiters, 2 sims
+    left = still_running(out)
     assert not left, f"processes left: {left}\n{stdout}"
     assert "fleet: robots=2" in stdout, "the report of what finished still comes"
 
