@@ -192,3 +192,37 @@ def test_report_counts_successes_rohe_and_idle_steps(tmp_path: Path) -> None:
     assert [x["robot"] for x in rows(tmp_path / "fleet.csv")] == ["robot_0", "robot_1", "fleet"]
     # robot_1 did 1 of 2 episodes: the command line says so in its exit status.
     assert fleet_report.main([str(tmp_path), "--robots", "2", "--experts", "1", "--episodes", "2"]) == 1
+
+
+def test_fleet_of_three_shares_one_expert_and_one_learner(tmp_path: Path) -> None:
+    why = can_make_namespaces()
+    if why:
+        pytest.skip(why)
+    if not has_fleet_commands():
+        pytest.skip("this bagger has no learner / allocator (issue 15's fleet-learner, fleet-alloc)")
+    out = tmp_path / "fleet"
+    p = run_fleet(out, "--robots", "3", "--experts", "1", "--episodes", "2", "--", *WAITS)
+    log = p.stdout + p.stderr
+    assert p.returncode == 0, log
+    robots = lines(p.stdout, "robot robot_")
+    (fleet,) = lines(p.stdout, "fleet: ")
+    assert (fleet["robots"], fleet["experts"], fleet["episodes"], fleet["finished_episodes"]) == ("3", "1", "2", "6")
+    calls = 0
+    versions = set()
+    for i in range(3):
+        got = rows(out / f"robot_{i}" / "metrics.csv")
+        assert [int(x["episode"]) for x in got] == [0, 1], (i, got)
+        calls += sum(int(x["expert_calls"]) for x in got)
+        # Episode 1 was gated with the learner's model of round 0, the same on every robot.
+        versions.add(int(got[1]["model_version"]))
+        arbiter = (out / f"robot_{i}" / "arbiter.log").read_text()
+        assert "learner away" not in arbiter, arbiter[-2000:]
+    assert len(versions) == 1 and versions.pop() >= 1, "every robot gated with the learner's one model"
+    # One expert for three robots: it answered exactly the requests the allocator granted, and
+    # each of them reached its robot (the robots' expert_calls); the rest waited (idle steps).
+    answers = fleet_report.expert_answers(out / "host")
+    assert set(answers) == {"expert_0"}, answers
+    assert answers["expert_0"][0] == calls > 0, (answers, calls)
+    assert int(fleet["idle_steps"]) == sum(int(r["idle_steps"]) for r in robots) > 0, fleet
+    assert int(fleet["queries"]) > 0
+    assert not still_running(out)
