@@ -288,24 +288,53 @@ for f in "${EXPERT_LOGS[@]}"; do wait_up "$f" "expert .* up"; done
 # The robots: an arbiter each (novice in process, expert on demand, through the allocator).
 LEARNER=()
 [[ $INDEPENDENT -eq 0 ]] && LEARNER=(-p learner:=fleet)
-for ((i = 0; i < ROBOTS; i++)); do
-    r="robot_$i"
-    mkdir -p "$OUT/$r/record"
+ARBITER_PID=()
+REPLACED=()  # arbiters stopped and started again
+start_arbiter() { # I: robot i's arbiter
+    local i="$1" r="robot_$1"
     spawn "$r" "arbiter($r)" "$OUT/$r/arbiter.log" "$BAGGER" arbiter --record-dir "$OUT/$r/record" \
         --ros-args --params-file "$PARAMS" -r "__ns:=/$r" -p "robot_name:=$r" \
         -p mode:=lockstep -p "seed:=$((SEED + i))" -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM" \
         -p novice:=in_process -p expert_mode:=on_demand "${LEARNER[@]}" "${EXTRA[@]}"
+    ARBITER_PID[$i]=$!
+}
+# matched LOG: the last count an expert logged of the publishers its expert/request reader matched.
+matched() { grep -o '[0-9]* publisher(s) matched' "$1" 2>/dev/null | tail -n 1 | cut -d' ' -f1; }
+for ((i = 0; i < ROBOTS; i++)); do
+    mkdir -p "$OUT/robot_$i/record"
+    start_arbiter "$i"
 done
 
 # Then the sims, each once its arbiter is up; their episode lines go to the terminal, prefixed.
 SIM_PIDS=()
 for ((i = 0; i < ROBOTS; i++)); do
     r="robot_$i"
-    wait_up "$OUT/$r/arbiter.log" " up: "
-    n=$(grep -c "rebuilding its DDS side" "$OUT/$r/arbiter.log" 2>/dev/null || true)
-    [[ "${n:-0}" -gt 0 ]] && echo "[fleet] $r: its arbiter rebuilt its DDS side $n time(s) before it matched the expert side"
-    grep -q "announcing anyway" "$OUT/$r/arbiter.log" 2>/dev/null \
-        && echo "[fleet] $r: its arbiter announced without matching the expert side" >&2
+    for start in 1 2 3; do
+        wait_up "$OUT/$r/arbiter.log" " up: "
+        n=$(grep -c "rebuilding its DDS side" "$OUT/$r/arbiter.log" 2>/dev/null || true)
+        [[ "${n:-0}" -gt 0 ]] && echo "[fleet] $r: its arbiter rebuilt its DDS side $n time(s) before it matched the expert side"
+        grep -q "announcing anyway" "$OUT/$r/arbiter.log" 2>/dev/null \
+            && echo "[fleet] $r: its arbiter announced without matching the expert side" >&2
+        [[ $INDEPENDENT -eq 1 ]] || break
+        # DDS matches each side on its own: the arbiter saw its expert's reader, but the expert
+        # (Fast DDS) may not have matched the arbiter's (RustDDS) request writer. Seen once in
+        # 16 robots under load: that expert got none of 400 requests. Wait for the expert's
+        # side; else start the arbiter again (a new participant).
+        for _ in $(seq 200); do [[ "$(matched "$OUT/host/expert_$r.log")" -ge 1 ]] 2>/dev/null && break; sleep 0.05; done
+        [[ "$(matched "$OUT/host/expert_$r.log")" -ge 1 ]] 2>/dev/null && break
+        if [[ $start -eq 3 ]]; then
+            echo "[fleet] $r: its expert has not matched the arbiter's requests after 3 starts; going on" >&2
+            break
+        fi
+        echo "[fleet] $r: its expert has not matched the arbiter's request writer within 10 s: starting the arbiter again" >&2
+        REPLACED+=("${ARBITER_PID[$i]}")
+        kill -TERM "${ARBITER_PID[$i]}" 2>/dev/null || true
+        wait "${ARBITER_PID[$i]}" 2>/dev/null || true
+        mv "$OUT/$r/arbiter.log" "$OUT/$r/arbiter.start$start.log"
+        mv "$OUT/$r/record" "$OUT/$r/record.start$start"  # (no episode was recorded there)
+        mkdir -p "$OUT/$r/record"
+        start_arbiter "$i"
+    done
     ( exec ip netns exec "$r" "$PY" -m sim_bridge sim --task "$TASK" --episodes "$EPISODES" --mode lockstep \
         --seed "$((SEED + 1000 * i))" --csv "$OUT/$r/metrics.csv" --subscribers 1 \
         --wait-topics expert/command,expert/request --startup-timeout 120 \
@@ -337,6 +366,7 @@ sleep 0.3  # the progress filters' last lines
 net_stats "$(awk -v a="$T_START" -v b="$(date +%s.%N)" 'BEGIN { printf "%.2f", b - a }')" >"$OUT/net.csv"
 [[ $INTERRUPTED -eq 1 ]] && { echo "[fleet] interrupted: stopping the nodes" >&2; RC=130; }
 for i in "${!PIDS[@]}"; do
+    [[ " ${REPLACED[*]} " == *" ${PIDS[$i]} "* ]] && continue
     if [[ $INTERRUPTED -eq 0 ]] && ! kill -0 "${PIDS[$i]}" 2>/dev/null; then
         echo "[fleet] ${NAMES[$i]} exited early; see its log under $OUT" >&2
     fi

@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 from bagger_msgs.msg import Command, ExpertRequest, Observation
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from .experts import Expert
@@ -58,8 +59,14 @@ class ExpertNode:
         if mode == "stream":
             self.sub = node.create_subscription(Observation, "observation", self._on_obs, QOS_OBSERVATION)
         else:
+            # The publishers this reader matched, logged: a launcher can tell that the arbiter's
+            # requests can reach it (DDS matches each side on its own; fleet.sh waits for this line).
             self.sub = node.create_subscription(ExpertRequest, "expert/request", self._on_request,
-                                                QOS_COMMAND)
+                                                QOS_COMMAND,
+                                                event_callbacks=SubscriptionEventCallbacks(matched=self._on_matched))
+
+    def _on_matched(self, status) -> None:  # rmw_matched_status_t
+        log.info("expert/request: %d publisher(s) matched", status.current_count)
 
     def _on_obs(self, msg: Observation) -> None:
         self._answer(msg.episode, msg.step, msg.data, msg.header.frame_id)
