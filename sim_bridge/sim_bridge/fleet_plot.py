@@ -56,13 +56,17 @@ def by_config(runs: list[dict[str, object]]) -> dict[str, list[dict[str, object]
     return {c: out[c] for c in sorted(out, key=order)}
 
 
+def num(x: float) -> str:
+    return f"{x:.0f}" if abs(x) >= 100 else f"{x:.3g}"
+
+
 def mean_sd(xs: list[float]) -> str:
     xs = [x for x in xs if not math.isnan(x)]
     if not xs:
         return "-"
     if len(xs) == 1:
-        return f"{xs[0]:.3g}"
-    return f"{statistics.mean(xs):.3g} ± {statistics.stdev(xs):.2g}"
+        return num(xs[0])
+    return f"{num(statistics.mean(xs))} ± {num(statistics.stdev(xs))}"
 
 
 def label(config: str) -> str:
