@@ -298,8 +298,13 @@ start_arbiter() { # I: robot i's arbiter
         -p novice:=in_process -p expert_mode:=on_demand "${LEARNER[@]}" "${EXTRA[@]}"
     ARBITER_PID[$i]=$!
 }
-# matched LOG: the last count an expert logged of the publishers its expert/request reader matched.
-matched() { grep -o '[0-9]* publisher(s) matched' "$1" 2>/dev/null | tail -n 1 | cut -d' ' -f1; }
+# expert_sees LOG: whether the expert (its LOG) has matched the arbiter both ways: its
+# expert/request reader a publisher, its expert/command writer a subscription (before the sim
+# starts, the arbiter's are the only ones in the robot's namespace).
+last_count() { grep -o "$2: [0-9]* $3(s) matched" "$1" 2>/dev/null | tail -n 1 | grep -o '[0-9]*' | head -n 1; }
+expert_sees() {
+    [[ "$(last_count "$1" expert/request publisher)" -ge 1 && "$(last_count "$1" expert/command subscription)" -ge 1 ]] 2>/dev/null
+}
 for ((i = 0; i < ROBOTS; i++)); do
     mkdir -p "$OUT/robot_$i/record"
     start_arbiter "$i"
@@ -316,17 +321,18 @@ for ((i = 0; i < ROBOTS; i++)); do
         grep -q "announcing anyway" "$OUT/$r/arbiter.log" 2>/dev/null \
             && echo "[fleet] $r: its arbiter announced without matching the expert side" >&2
         [[ $INDEPENDENT -eq 1 ]] || break
-        # DDS matches each side on its own: the arbiter saw its expert's reader, but the expert
-        # (Fast DDS) may not have matched the arbiter's (RustDDS) request writer. Seen once in
-        # 16 robots under load: that expert got none of 400 requests. Wait for the expert's
-        # side; else start the arbiter again (a new participant).
-        for _ in $(seq 200); do [[ "$(matched "$OUT/host/expert_$r.log")" -ge 1 ]] 2>/dev/null && break; sleep 0.05; done
-        [[ "$(matched "$OUT/host/expert_$r.log")" -ge 1 ]] 2>/dev/null && break
+        # DDS matches each side on its own: the arbiter (RustDDS) saw its expert's endpoints, but
+        # the expert (Fast DDS) may not know the arbiter's. Seen 3 times in 24 robots under load
+        # (8 robots x 3 runs): one expert got none of 400 requests, two got every request but
+        # their answers never reached the arbiter (its sim saw them). Wait for the expert's side
+        # both ways; else start the arbiter again (a new participant).
+        for _ in $(seq 200); do expert_sees "$OUT/host/expert_$r.log" && break; sleep 0.05; done
+        expert_sees "$OUT/host/expert_$r.log" && break
         if [[ $start -eq 3 ]]; then
             echo "[fleet] $r: its expert has not matched the arbiter's requests after 3 starts; going on" >&2
             break
         fi
-        echo "[fleet] $r: its expert has not matched the arbiter's request writer within 10 s: starting the arbiter again" >&2
+        echo "[fleet] $r: its expert has not matched the arbiter both ways within 10 s: starting the arbiter again" >&2
         REPLACED+=("${ARBITER_PID[$i]}")
         kill -TERM "${ARBITER_PID[$i]}" 2>/dev/null || true
         wait "${ARBITER_PID[$i]}" 2>/dev/null || true

@@ -24,6 +24,8 @@ Options:
   --no-independent    skip the independent baseline
   --only-independent  run the baseline only
   --out DIR           results (default runs/fleet-experiment)
+  --docs DIR          also copy table.md, runs.csv, fleet.png and each run's fleet.csv, net.csv
+                      and args.txt to DIR (e.g. docs/results/fleet)
   --no-setup          skip launch_scripts/setup.sh
   -h, --help          show this help
 
@@ -40,6 +42,7 @@ INDEP=1
 FLEET=1
 OUT="$ROOT/runs/fleet-experiment"
 SETUP=1
+DOCS=""
 EXTRA=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
@@ -51,6 +54,7 @@ while [[ $# -gt 0 ]]; do
         --no-independent) INDEP=0 ;;
         --only-independent) FLEET=0 ;;
         --out) OUT="$2"; shift ;;
+        --docs) DOCS="$2"; shift ;;
         --no-setup) SETUP=0 ;;
         -h|--help) usage; exit 0 ;;
         --) shift; EXTRA=("$@"); break ;;
@@ -98,6 +102,16 @@ for seed in $SEEDS; do
 done
 echo "[experiment] ${#CONFIGS[@]} configurations x $(wc -w <<<"$SEEDS") seeds in $(( $(date +%s) - T0 )) s"
 PYTHONPATH="$ROOT/sim_bridge" "$ROOT/.venv/bin/python" -m sim_bridge.fleet_plot "$OUT"
+if [[ -n "$DOCS" ]]; then
+    mkdir -p "$DOCS"
+    cp "$OUT/table.md" "$OUT/runs.csv" "$OUT/fleet.png" "$DOCS/"
+    for d in "$OUT"/*_s*/; do
+        [[ -f "$d/done" ]] || continue
+        mkdir -p "$DOCS/$(basename "$d")"
+        cp "$d/fleet.csv" "$d/net.csv" "$d/args.txt" "$d/summary.txt" "$DOCS/$(basename "$d")/" 2>/dev/null || true
+    done
+    echo "[experiment] copied to $DOCS"
+fi
 if [[ ${#FAILED[@]} -gt 0 ]]; then
     echo "[experiment] failed: ${FAILED[*]}" >&2
     exit 1

@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 from bagger_msgs.msg import Command, ExpertRequest, Observation
-from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from .experts import Expert
@@ -55,18 +55,25 @@ class ExpertNode:
         self._answered_steps: set[tuple[int, int]] = set()
         self._rng = np.random.default_rng(0)
         self._lock = threading.Lock()
-        self.pub = node.create_publisher(Command, "expert/command", QOS_COMMAND)
+        # Matches logged both ways (see _on_matched): fleet.sh starts a robot once its arbiter is
+        # matched on the expert's side too.
+        self.pub = node.create_publisher(Command, "expert/command", QOS_COMMAND,
+                                         event_callbacks=PublisherEventCallbacks(matched=self._on_pub_matched))
         if mode == "stream":
             self.sub = node.create_subscription(Observation, "observation", self._on_obs, QOS_OBSERVATION)
         else:
             # The publishers this reader matched, logged: a launcher can tell that the arbiter's
-            # requests can reach it (DDS matches each side on its own; fleet.sh waits for this line).
+            # requests reach it (DDS matches each side on its own: an arbiter that has matched
+            # the expert may still be unknown to the expert; seen across fleet.sh's bridge).
             self.sub = node.create_subscription(ExpertRequest, "expert/request", self._on_request,
                                                 QOS_COMMAND,
                                                 event_callbacks=SubscriptionEventCallbacks(matched=self._on_matched))
 
     def _on_matched(self, status) -> None:  # rmw_matched_status_t
         log.info("expert/request: %d publisher(s) matched", status.current_count)
+
+    def _on_pub_matched(self, status) -> None:  # rmw_matched_status_t
+        log.info("expert/command: %d subscription(s) matched", status.current_count)
 
     def _on_obs(self, msg: Observation) -> None:
         self._answer(msg.episode, msg.step, msg.data, msg.header.frame_id)
