@@ -272,7 +272,7 @@ else
     mkdir -p "$OUT/host/learner_record"
     spawn host learner "$OUT/host/learner.log" "$BAGGER" learner --params-file "$PARAMS" \
         --ros-args -r __ns:=/fleet -p "robots:=$ROBOTS" -p "record_dir:=$OUT/host/learner_record" \
-        -p "seed:=$SEED" -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM"
+        -p mode:=lockstep -p "seed:=$SEED" -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM"
 fi
 
 # wait_up LOG PATTERN: until LOG has PATTERN (the node is up), at most 120 s.
