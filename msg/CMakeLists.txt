@@ -15,6 +15,10 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/QueriedSample.msg"
   "msg/ExpertRequest.msg"
   "msg/Handover.msg"
+  "msg/FleetQuery.msg"
+  "msg/FleetProgress.msg"
+  "msg/FleetAck.msg"
+  "msg/FleetModel.msg"
   DEPENDENCIES std_msgs
 )
 

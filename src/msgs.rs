@@ -217,6 +217,7 @@ pub fn dependency_definition(name: &str) -> Option<&'static str> {
         "diagnostic_msgs/KeyValue" => Some(KEY_VALUE_DEF),
         "geometry_msgs/Vector3" => Some(standard::VECTOR3_DEF),
         "geometry_msgs/Twist" => Some(standard::TWIST_DEF),
+        "bagger_msgs/QueriedSample" => Some(QueriedSample::DEFINITION),
         _ => None,
     }
 }
@@ -225,12 +226,15 @@ const HEADER_DEPS: &[&str] = &["std_msgs/Header", "builtin_interfaces/Time"];
 
 macro_rules! bagger_msg {
     ($ty:ident, $file:literal, [$(($rt:literal, $f:literal)),* $(,)?]) => {
+        bagger_msg!($ty, $file, HEADER_DEPS, [$(($rt, $f)),*]);
+    };
+    ($ty:ident, $file:literal, $deps:expr, [$(($rt:literal, $f:literal)),* $(,)?]) => {
         impl RosMessage for $ty {
             const PACKAGE: &'static str = "bagger_msgs";
             const NAME: &'static str = stringify!($ty);
             const DEFINITION: &'static str = include_str!(concat!("../msg/msg/", $file));
             const FIELDS: &'static [(&'static str, &'static str)] = &[$(($rt, $f)),*];
-            const DEPENDENCIES: &'static [&'static str] = HEADER_DEPS;
+            const DEPENDENCIES: &'static [&'static str] = $deps;
         }
     };
 }
@@ -547,6 +551,131 @@ bagger_msg!(
     ]
 );
 
+// ---- The fleet (issue 15): robots' arbiters and the fleet's learner ----
+
+const FLEET_QUERY_DEPS: &[&str] = &[
+    "std_msgs/Header",
+    "builtin_interfaces/Time",
+    "bagger_msgs/QueriedSample",
+];
+
+/// bagger_msgs/FleetQuery: one robot's durable query, for the fleet's learner.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FleetQuery {
+    pub header: Header,
+    #[serde(deserialize_with = "bounded::string")]
+    pub robot: String,
+    pub seq: u64,
+    pub sample: QueriedSample,
+}
+bagger_msg!(
+    FleetQuery,
+    "FleetQuery.msg",
+    FLEET_QUERY_DEPS,
+    [
+        ("std_msgs/Header", "header"),
+        ("string", "robot"),
+        ("uint64", "seq"),
+        ("bagger_msgs/QueriedSample", "sample"),
+    ]
+);
+
+/// bagger_msgs/FleetProgress: a robot's arbiter processed an episode END.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FleetProgress {
+    pub header: Header,
+    #[serde(deserialize_with = "bounded::string")]
+    pub robot: String,
+    pub episode: u32,
+    pub last_seq: u64,
+    pub episode_return: f64,
+    pub length: u32,
+    pub queries: u32,
+    pub expert_steps: u32,
+    pub idle_steps: u32,
+}
+bagger_msg!(
+    FleetProgress,
+    "FleetProgress.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("string", "robot"),
+        ("uint32", "episode"),
+        ("uint64", "last_seq"),
+        ("float64", "episode_return"),
+        ("uint32", "length"),
+        ("uint32", "queries"),
+        ("uint32", "expert_steps"),
+        ("uint32", "idle_steps"),
+    ]
+);
+
+/// bagger_msgs/FleetAck: what is durable in the learner's bag, and its last round.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FleetAck {
+    pub header: Header,
+    #[serde(deserialize_with = "bounded::vec")]
+    pub robots: Vec<String>,
+    #[serde(deserialize_with = "bounded::vec")]
+    pub acked_seq: Vec<u64>,
+    pub round_done: i64,
+    pub model_version: u64,
+    pub dataset_size: u64,
+}
+impl FleetAck {
+    /// The highest seq of `robot` the learner holds (0: none).
+    pub fn acked(&self, robot: &str) -> u64 {
+        self.robots
+            .iter()
+            .zip(&self.acked_seq)
+            .find(|(r, _)| r.as_str() == robot)
+            .map_or(0, |(_, s)| *s)
+    }
+}
+bagger_msg!(
+    FleetAck,
+    "FleetAck.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("string[]", "robots"),
+        ("uint64[]", "acked_seq"),
+        ("int64", "round_done"),
+        ("uint64", "model_version"),
+        ("uint64", "dataset_size"),
+    ]
+);
+
+/// bagger_msgs/FleetModel: the fleet learner's model, latched.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FleetModel {
+    pub header: Header,
+    pub model_version: u64,
+    pub round: i64,
+    pub dataset_size: u64,
+    pub k: f64,
+    #[serde(deserialize_with = "bounded::string")]
+    pub format: String,
+    #[serde(deserialize_with = "bounded::model_bytes")]
+    pub model: Vec<u8>,
+}
+impl FleetModel {
+    /// `core::model::Model::to_bytes`.
+    pub const FORMAT_MODEL_V1: &'static str = "bagger-model-v1";
+}
+bagger_msg!(
+    FleetModel,
+    "FleetModel.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("uint64", "model_version"),
+        ("int64", "round"),
+        ("uint64", "dataset_size"),
+        ("float64", "k"),
+        ("string", "format"),
+        ("uint8[]", "model"),
+    ]
+);
+
 // ---- Standard messages other people's robots publish, and /diagnostics ----
 
 const MULTI_ARRAY_DIMENSION_DEF: &str = "\
@@ -829,6 +958,10 @@ mod tests {
         check::<QueriedSample>();
         check::<ExpertRequest>();
         check::<Handover>();
+        check::<FleetQuery>();
+        check::<FleetProgress>();
+        check::<FleetAck>();
+        check::<FleetModel>();
         check::<Float64MultiArray>();
         check::<JointState>();
         check::<DiagnosticArray>();
@@ -859,6 +992,10 @@ mod tests {
             QueriedSample::NAME,
             ExpertRequest::NAME,
             Handover::NAME,
+            FleetQuery::NAME,
+            FleetProgress::NAME,
+            FleetAck::NAME,
+            FleetModel::NAME,
         ];
         known.sort();
         assert_eq!(names, known);
