@@ -85,6 +85,29 @@ pub struct TrainJob {
 }
 
 impl TrainJob {
+    /// A retrain of `learner` on `data` into model `version` (the arbiter's, and the fleet
+    /// learner's: `src/fleet`); `seed` is the run's seed.
+    pub fn new(
+        learner: Arc<Learner>,
+        data: Dataset,
+        version: u64,
+        seed: u64,
+        k_mode: KMode,
+    ) -> TrainJob {
+        TrainJob {
+            learner,
+            data,
+            version,
+            seed,
+            k_mode,
+        }
+    }
+
+    /// The model version it trains.
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
     /// Trains (blocking: seconds for a GP on a large D) and times it.
     pub fn run(self) -> TrainResult {
         let t0 = Instant::now();
@@ -116,6 +139,21 @@ pub struct TrainResult {
     result: Result<(Model, KChoice), String>,
     took: Duration,
     data_len: usize,
+}
+
+impl TrainResult {
+    /// The model and its k, or why training failed.
+    pub fn into_result(self) -> Result<(Model, KChoice), String> {
+        self.result
+    }
+    /// How long it trained.
+    pub fn took(&self) -> Duration {
+        self.took
+    }
+    /// The samples it trained on.
+    pub fn data_len(&self) -> usize {
+        self.data_len
+    }
 }
 
 /// What the node starts from, besides its settings.

@@ -1,0 +1,1 @@
+//! The arbiter fleet client.

@@ -1,0 +1,1 @@
+//! The DDS wrapper of the fleet learner (see below).
