@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/QueriedSample.msg"
   "msg/ExpertRequest.msg"
   "msg/Handover.msg"
+  "msg/ExpertDeferral.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -486,6 +486,17 @@ pub struct ExpertRequest {
     /// [`ExpertRequest::REASON_QUERY`] or [`ExpertRequest::REASON_LABEL`].
     #[serde(deserialize_with = "bounded::string")]
     pub reason: String,
+    /// The robot asking (its arbiter's `robot_name`): the fleet's allocator ranks by these.
+    #[serde(deserialize_with = "bounded::string")]
+    pub robot: String,
+    /// The gate's `mu + k sigma` (NaN where it made no estimate).
+    pub ucb: f64,
+    pub tau: f64,
+    pub sigma: f64,
+    /// SafeDAgger's P(unsafe); NaN when unknown.
+    pub risk: f64,
+    /// The state violates a constraint (NaN or outside its limits, or flagged unsafe).
+    pub constraint: bool,
 }
 impl ExpertRequest {
     /// The expert's action goes to the robot (and is a query when the gate says so).
@@ -501,6 +512,37 @@ bagger_msg!(
         ("uint32", "episode"),
         ("uint32", "step"),
         ("float64[]", "data"),
+        ("string", "reason"),
+        ("string", "robot"),
+        ("float64", "ucb"),
+        ("float64", "tau"),
+        ("float64", "sigma"),
+        ("float64", "risk"),
+        ("bool", "constraint"),
+    ]
+);
+
+/// bagger_msgs/ExpertDeferral: the fleet's expert allocator cannot serve the request for
+/// `(episode, step)` now; sent on `<robot>/expert/deferred`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ExpertDeferral {
+    pub header: Header,
+    pub episode: u32,
+    pub step: u32,
+    #[serde(deserialize_with = "bounded::string")]
+    pub reason: String,
+}
+impl ExpertDeferral {
+    /// Every expert is busy with another robot.
+    pub const REASON_NO_EXPERT_FREE: &'static str = "no_expert_free";
+}
+bagger_msg!(
+    ExpertDeferral,
+    "ExpertDeferral.msg",
+    [
+        ("std_msgs/Header", "header"),
+        ("uint32", "episode"),
+        ("uint32", "step"),
         ("string", "reason"),
     ]
 );
@@ -828,6 +870,7 @@ mod tests {
         check::<PolicyUpdate>();
         check::<QueriedSample>();
         check::<ExpertRequest>();
+        check::<ExpertDeferral>();
         check::<Handover>();
         check::<Float64MultiArray>();
         check::<JointState>();
@@ -858,6 +901,7 @@ mod tests {
             PolicyUpdate::NAME,
             QueriedSample::NAME,
             ExpertRequest::NAME,
+            ExpertDeferral::NAME,
             Handover::NAME,
         ];
         known.sort();

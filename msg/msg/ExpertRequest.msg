@@ -9,3 +9,14 @@ uint32 step
 float64[] data
 # Why the expert is asked: "query" (its action goes to the robot) or "label" (training only).
 string reason
+# For an expert allocator shared by a fleet (issue 15), from the gate's decision inputs:
+# the robot's name (its arbiter's robot_name parameter), the upper confidence bound
+# mu + k sigma and the bound tau (ucb - tau is BAgger's margin), sigma, risk (SafeDAgger's
+# P(unsafe); NaN when unknown), and constraint (the state violates a constraint: NaN or
+# outside its limits, or flagged unsafe; false when unknown).
+string robot
+float64 ucb
+float64 tau
+float64 sigma
+float64 risk
+bool constraint

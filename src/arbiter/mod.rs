@@ -147,7 +147,46 @@ pub struct ExpertAsk {
     /// The observation the step is gated on.
     pub state: Vec<f64>,
     pub reason: AskReason,
+    /// The gate's decision inputs, for an allocator that ranks requests (issue 15): the upper
+    /// confidence bound `mu + k sigma`, the bound `tau`, `sigma` (NaN where the gate made no
+    /// estimate), `risk` (SafeDAgger's P(unsafe), else NaN) and `constraint` (the state itself
+    /// is broken: NaN or outside its limits, or the safety classifier flags it).
+    pub ucb: f64,
+    pub tau: f64,
+    pub sigma: f64,
+    pub risk: f64,
+    pub constraint: bool,
 }
+
+/// What a step the expert cannot take now (its request deferred by the allocator) gets (the
+/// `deferred_action` parameter).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DeferredAction {
+    /// The fallback (the safe command).
+    #[default]
+    Safe,
+    /// The novice's command if it is valid for the step, else the fallback.
+    Novice,
+}
+
+impl DeferredAction {
+    pub fn parse(s: &str) -> Option<DeferredAction> {
+        match s {
+            "safe" => Some(DeferredAction::Safe),
+            "novice" => Some(DeferredAction::Novice),
+            _ => None,
+        }
+    }
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DeferredAction::Safe => "safe",
+            DeferredAction::Novice => "novice",
+        }
+    }
+}
+
+/// The Decision reason of a step completed by a deferral.
+pub const REASON_EXPERT_DEFERRED: &str = "expert_deferred";
 
 /// The arbiter's settings.
 #[derive(Debug, Clone)]
@@ -217,6 +256,13 @@ pub struct Counters {
     pub early_commands_dropped: u64,
     /// Requests sent to the expert (on demand).
     pub expert_requests: u64,
+    /// Steps completed by a deferral (no expert free): the robot waited on the safe command
+    /// (or the novice, `deferred_action: novice`) instead of the expert it needed.
+    pub idle_steps: u64,
+    /// Deferrals of a label request: the novice acted as the gate decided, without a label.
+    pub labels_deferred: u64,
+    /// Deferrals for no step waiting on the expert (another step, or one decided already).
+    pub deferrals_ignored: u64,
 }
 
 /// What one episode looked like, for the log line.
@@ -227,6 +273,8 @@ pub struct EpisodeStats {
     pub expert: u64,
     pub fallback: u64,
     pub queries: u64,
+    /// Steps completed by a deferral ([`Counters::idle_steps`]).
+    pub idle: u64,
 }
 
 impl EpisodeStats {
@@ -275,8 +323,11 @@ struct Pending {
     probed: bool,
     /// The model gating this step: the one current when its observation arrived.
     model: Option<Arc<Model>>,
-    /// On demand: the expert was asked for this step.
+    /// On demand: the expert was asked for this step, and why.
     asked: bool,
+    ask_reason: Option<AskReason>,
+    /// The expert's request was deferred: the step completes without it.
+    deferred: bool,
 }
 
 /// The per-step state machine. See the module docs.
@@ -292,6 +343,7 @@ pub struct Arbiter {
     /// The last command sent was the novice's.
     last_was_novice: bool,
     expert_mode: ExpertMode,
+    deferred_action: DeferredAction,
     /// Requests to the expert not yet handed out ([`Arbiter::take_asks`]).
     asks: Vec<ExpertAsk>,
     counters: Counters,
@@ -343,6 +395,7 @@ impl Arbiter {
             last_command: None,
             last_was_novice: false,
             expert_mode: ExpertMode::Stream,
+            deferred_action: DeferredAction::Safe,
             asks: Vec::new(),
             counters: Counters::default(),
             episode: EpisodeStats::default(),
@@ -367,6 +420,32 @@ impl Arbiter {
 
     pub fn expert_mode(&self) -> ExpertMode {
         self.expert_mode
+    }
+
+    /// What a deferred step gets ([`Arbiter::on_deferred`]).
+    pub fn set_deferred_action(&mut self, a: DeferredAction) {
+        self.deferred_action = a;
+    }
+
+    /// The expert's request for `(episode, step)` was deferred (no expert free, issue 15).
+    /// When that is the step waiting on the expert, it completes at once: a query step with
+    /// the fallback (or the valid novice command with [`DeferredAction::Novice`]), reason
+    /// [`REASON_EXPERT_DEFERRED`], counted as idle; a label step as the gate decided (the
+    /// novice), without the label. Any other deferral is ignored (counted), and an expert
+    /// answer that comes after it is stale.
+    pub fn on_deferred(&mut self, episode: u32, step: u32, now: Instant) -> Option<Outcome> {
+        let waiting = self
+            .pending
+            .as_ref()
+            .is_some_and(|p| p.id == (episode, step) && p.asked && !p.expert.resolved());
+        if !waiting {
+            self.counters.deferrals_ignored += 1;
+            return None;
+        }
+        let p = self.pending.as_mut()?;
+        p.deferred = true;
+        let d = p.decided.as_ref().map(|(d, _)| *d);
+        self.complete(now, d)
     }
 
     /// The requests to the expert queued since the last call (on demand), oldest first: each
@@ -512,6 +591,8 @@ impl Arbiter {
             probed: false,
             model: self.model.clone(),
             asked: false,
+            ask_reason: None,
+            deferred: false,
         });
         if let Some(c) = novice {
             self.fill_novice(c);
@@ -796,12 +877,29 @@ impl Arbiter {
             return;
         }
         p.asked = true;
+        p.ask_reason = Some(reason);
         self.counters.expert_requests += 1;
+        let d = p.decided.as_ref().map(|(d, _)| d);
+        let tau = d.map_or_else(|| self.gate.tau(), |d| d.tau);
+        let nan = f64::NAN;
+        let (ucb, sigma) = d.map_or((nan, nan), |d| (d.ucb, d.sigma));
+        // SafeDAgger reports P(unsafe) as mu; no other gate estimates a risk.
+        let risk = match d {
+            Some(d) if self.gate.name() == "safe_dagger" => d.mu,
+            _ => nan,
+        };
+        let constraint =
+            p.obs_problem.is_some() || d.is_some_and(|d| d.reason == Reason::SafetyUnsafe);
         self.asks.push(ExpertAsk {
             episode: p.id.0,
             step: p.id.1,
             state: p.obs.data.clone(),
             reason,
+            ucb,
+            tau,
+            sigma,
+            risk,
+            constraint,
         });
     }
 
@@ -816,8 +914,34 @@ impl Arbiter {
             .as_ref()
             .map_or((f64::NAN, f64::NAN, f64::NAN), |d| (d.mu, d.sigma, d.ucb));
 
+        // An expert asked and still pending never gets a novice command held in its place
+        // (the gate has just overruled the novice, or wants the expert's label).
+        let no_novice_hold = p.asked && self.last_was_novice;
+        let fallback_data = match &self.cfg.fallback {
+            Fallback::Zero => self.cfg.bounds.zero(),
+            Fallback::Safe(c) => c.clone(),
+            Fallback::Hold => match &self.last_command {
+                Some((e, c)) if *e == p.id.0 && !no_novice_hold => c.clone(),
+                _ => self.cfg.bounds.zero(),
+            },
+        };
+        let deferred_query = p.deferred && p.ask_reason != Some(AskReason::Label);
+
         // Who acts, with which numbers, why, and whether the expert's label is a query.
         let (source, data, reason, query) = match (&d, novice, expert) {
+            // No expert free for a step that needed it (issue 15): the robot waits.
+            _ if deferred_query => {
+                let reason = REASON_EXPERT_DEFERRED.to_owned();
+                match novice {
+                    Some(n)
+                        if self.deferred_action == DeferredAction::Novice
+                            && p.obs_problem.is_none() =>
+                    {
+                        (Source::Novice, n.data.clone(), reason, false)
+                    }
+                    _ => (Source::Fallback, fallback_data, reason, false),
+                }
+            }
             (Some(d), Some(n), _) if d.actor == Actor::Novice => {
                 let q = d.query && expert.is_some();
                 (
@@ -846,18 +970,7 @@ impl Arbiter {
                     Slot::Rejected(prob) => format!("expert_{}", prob.as_str()),
                     _ => "expert_missing".to_owned(),
                 };
-                // An expert asked and still pending never gets a novice command held in its
-                // place (the gate has just overruled the novice, or wants the expert's label).
-                let no_novice_hold = p.asked && self.last_was_novice;
-                let data = match &self.cfg.fallback {
-                    Fallback::Zero => self.cfg.bounds.zero(),
-                    Fallback::Safe(c) => c.clone(),
-                    Fallback::Hold => match &self.last_command {
-                        Some((e, c)) if *e == p.id.0 && !no_novice_hold => c.clone(),
-                        _ => self.cfg.bounds.zero(),
-                    },
-                };
-                (Source::Fallback, data, why, false)
+                (Source::Fallback, fallback_data, why, false)
             }
         };
 
@@ -919,6 +1032,12 @@ impl Arbiter {
         if query.is_some() {
             c.queries += 1;
             self.episode.queries += 1;
+        }
+        if deferred_query {
+            c.idle_steps += 1;
+            self.episode.idle += 1;
+        } else if p.deferred {
+            c.labels_deferred += 1;
         }
         *c.reasons.entry(decision.reason.clone()).or_default() += 1;
         self.last_done = Some(p.id);

@@ -559,7 +559,8 @@ fn episodes_restart_and_stats() {
             novice: 0,
             expert: 5,
             fallback: 0,
-            queries: 5
+            queries: 5,
+            idle: 0
         }
     );
     assert_eq!(stats.expert_share(), 1.0);

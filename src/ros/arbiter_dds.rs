@@ -23,8 +23,8 @@ use super::{init_logging, open_node, publisher, qos, subscription, RosError, Spi
 use crate::arbiter::ExpertMode;
 use crate::core::model::Model;
 use crate::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, Handover,
-    Observation, PolicyUpdate,
+    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertDeferral, ExpertRequest,
+    Handover, Observation, PolicyUpdate,
 };
 use crate::record::{resume, QUERIES_TOPIC};
 
@@ -148,6 +148,8 @@ struct DdsSide {
     novice: Subscription<Command>,
     expert: Subscription<Command>,
     episode: Subscription<EpisodeEvent>,
+    /// `expert/deferred`: the fleet's allocator had no expert free (issue 15).
+    deferred: Subscription<ExpertDeferral>,
     /// io standard: its subscriptions and services.
     std: Option<StdSide>,
 }
@@ -199,6 +201,13 @@ impl DdsSide {
             "episode",
             qos::reliable(qos::EPISODE_DEPTH),
         )?;
+        let (_, deferred) = subscription::<ExpertDeferral>(
+            n,
+            id,
+            remaps,
+            "expert/deferred",
+            qos::reliable(qos::COMMAND_DEPTH),
+        )?;
         let (cmd_topic, command) =
             publisher::<Command>(n, id, remaps, "command", qos::reliable(qos::COMMAND_DEPTH))?;
         let (decision_topic, decision) = publisher::<Decision>(
@@ -244,6 +253,7 @@ impl DdsSide {
             novice,
             expert,
             episode,
+            deferred,
             std,
         };
         let pubs = Pubs {
@@ -277,9 +287,10 @@ impl DdsSide {
             novice,
             expert,
             episode,
+            deferred,
             std,
         } = self;
-        drop((pubs, obs, novice, expert, episode, std));
+        drop((pubs, obs, novice, expert, episode, deferred, std));
         spinner.stop(node).await;
         drop(ctx);
     }
@@ -487,6 +498,8 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         tokio::pin!(novice_stream);
         let expert_stream = dds.expert.async_stream();
         tokio::pin!(expert_stream);
+        let deferred_stream = dds.deferred.async_stream();
+        tokio::pin!(deferred_stream);
         let episode_stream = dds.episode.async_stream();
         tokio::pin!(episode_stream);
         let mut diag_tick = tokio::time::interval(Duration::from_secs(1));
@@ -540,6 +553,10 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 Some(r) = expert_stream.next() => match r {
                     Ok((c, _)) => arb.on_expert(c, Instant::now(), &mut out),
                     Err(e) => arb.on_malformed("expert command", &e),
+                },
+                Some(r) = deferred_stream.next() => match r {
+                    Ok((d, _)) => arb.on_expert_deferred(d, Instant::now(), &mut out),
+                    Err(e) => arb.on_malformed("expert deferral", &e),
                 },
                 Some(r) = novice_stream.next() => match r {
                     Ok((c, _)) => arb.on_novice(c, Instant::now(), &mut out),

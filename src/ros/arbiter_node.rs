@@ -46,8 +46,8 @@ use crate::core::kmode::{self, KChoice, KMode};
 use crate::core::learner::Learner;
 use crate::core::model::Model;
 use crate::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, Handover,
-    Header, Observation, PolicyUpdate, Source,
+    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertDeferral, ExpertRequest,
+    Handover, Header, Observation, PolicyUpdate, Source,
 };
 use crate::record::Resume;
 
@@ -183,6 +183,8 @@ pub struct ArbiterNode {
     novice_scratch: Vec<f64>,
     /// Standard io's lock: while set, every command goes out as this one (see [`Self::set_lock`]).
     lock_command: Option<Vec<f64>>,
+    /// The robot's name in a fleet (the `robot_name` parameter or its default).
+    robot: String,
 }
 
 impl ArbiterNode {
@@ -232,6 +234,8 @@ impl ArbiterNode {
         let gate = build_gate(&settings.gate).map_err(|e| RosError::Config(e.to_string()))?;
         let mut arb = Arbiter::new(settings.arbiter.clone(), gate);
         arb.set_expert_mode(settings.expert_mode);
+        arb.set_deferred_action(settings.deferred_action);
+        let robot = super::arbiter_params::robot_name(&settings.robot_name, &fqn);
         if let Some(m) = model {
             if m.obs_dim() != obs_dim || m.act_dim() != act_dim {
                 return Err(RosError::Model(format!(
@@ -272,6 +276,7 @@ impl ArbiterNode {
             step_work: StepTiming::new(),
             novice_scratch: Vec::new(),
             lock_command: None,
+            robot,
             settings,
             fqn,
             arb,
@@ -331,6 +336,19 @@ impl ArbiterNode {
         self.rec.expert(&c);
         let outs = self.arb.on_expert(c, now);
         self.emit_all(outs, out);
+    }
+
+    /// The fleet's allocator deferred the expert request of a step (no expert free, issue 15):
+    /// the step waiting on it completes now (see [`Arbiter::on_deferred`]); one for any other
+    /// step is ignored.
+    pub fn on_expert_deferred(&mut self, d: ExpertDeferral, now: Instant, out: &mut dyn Outputs) {
+        let outs = self.arb.on_deferred(d.episode, d.step, now);
+        self.emit_all(outs, out);
+    }
+
+    /// The robot's name in a fleet (ExpertRequest.robot).
+    pub fn robot_name(&self) -> &str {
+        &self.robot
     }
 
     /// A message that could not be decoded (`what`: which input).
@@ -666,6 +684,12 @@ impl ArbiterNode {
                 step: a.step,
                 data: a.state,
                 reason: a.reason.as_str().to_owned(),
+                robot: self.robot.clone(),
+                ucb: a.ucb,
+                tau: a.tau,
+                sigma: a.sigma,
+                risk: a.risk,
+                constraint: a.constraint,
             });
         }
     }
@@ -751,13 +775,14 @@ impl ArbiterNode {
         let k = self.gate_cfg.k;
         for l in self.waiting_logs.drain(..) {
             log::info!(
-                "episode {:>4}  return {:>9}  steps {:>5}  queries {:>4}  expert share {:>5.1}%  fallback {:>3}{}  retrain {:>7}  model v{}  k {:.3}",
+                "episode {:>4}  return {:>9}  steps {:>5}  queries {:>4}  expert share {:>5.1}%  fallback {:>3}  idle {:>3}{}  retrain {:>7}  model v{}  k {:.3}",
                 l.episode,
                 l.episode_return.map_or("-".to_owned(), |r| format!("{r:.2}")),
                 l.stats.steps,
                 l.stats.queries - l.unrecorded.min(l.stats.queries),
                 100.0 * l.stats.expert_share(),
                 l.stats.fallback,
+                l.stats.idle,
                 if l.unrecorded > 0 {
                     format!("  NOT RECORDED {}", l.unrecorded)
                 } else {

@@ -16,7 +16,7 @@ use super::args::{NodeIdentity, ParamSource, RosArgs};
 use super::params::{type_name, value_text, Constraint, ParamError, ParamSet, ParamSpec, Range};
 use super::RosError;
 use crate::arbiter::validate::Bounds;
-use crate::arbiter::{ArbiterConfig, ExpertMode, Fallback, Mode};
+use crate::arbiter::{ArbiterConfig, DeferredAction, ExpertMode, Fallback, Mode};
 use crate::core::gate::{build_gate, GateConfig};
 use crate::core::kmode::KMode;
 use crate::core::learner::LearnerConfig;
@@ -147,6 +147,18 @@ pub fn param_specs() -> Vec<ParamSpec> {
             P::String("stream".into()),
             one_of(&["stream", "on_demand"]),
             "stream: the expert answers every observation; on_demand: it is asked (expert/request) only where the gate needs it",
+        ),
+        s(
+            "robot_name",
+            P::String(String::new()),
+            Constraint::Any,
+            "the robot's name in a fleet (ExpertRequest.robot); empty: the namespace without its leading '/', or the node name at the root",
+        ),
+        s(
+            "deferred_action",
+            P::String("safe".into()),
+            one_of(&["safe", "novice"]),
+            "a step whose expert request the fleet's allocator deferred (no expert free): safe (the fallback) or novice (its command if valid, else the fallback)",
         ),
         s(
             "step_deadline_ms",
@@ -379,6 +391,10 @@ pub struct Settings {
     pub expert_mode: ExpertMode,
     /// `novice: in_process`: the arbiter computes the novice's command itself.
     pub novice_in_process: bool,
+    /// The `robot_name` parameter as given (empty: see [`robot_name`]).
+    pub robot_name: String,
+    /// What a step whose expert request was deferred gets.
+    pub deferred_action: DeferredAction,
     /// The standard interfaces (`io`, topics, tick, lock); used when `io` is standard.
     pub standard: super::standard_io::StandardConfig,
 }
@@ -524,8 +540,28 @@ impl Settings {
             startup_wait: millis(p, "startup_wait_ms")?,
             expert_mode,
             novice_in_process: p.string("novice")? == "in_process",
+            robot_name: p.string("robot_name")?,
+            deferred_action: {
+                let v = p.string("deferred_action")?;
+                DeferredAction::parse(&v)
+                    .ok_or_else(|| bad("deferred_action", format!("{v:?}: safe|novice")))?
+            },
             standard: super::standard_io::StandardConfig::from_params(p, obs_dim, act_dim)?,
         })
+    }
+}
+
+/// The robot's name in a fleet: `given` (the `robot_name` parameter) when set, else the
+/// namespace of the node `fqn` (its fully qualified name) without the leading '/', else (at
+/// the root) the node's name.
+pub fn robot_name(given: &str, fqn: &str) -> String {
+    if !given.is_empty() {
+        return given.to_owned();
+    }
+    let (ns, name) = fqn.rsplit_once('/').unwrap_or(("", fqn));
+    match ns.trim_start_matches('/') {
+        "" => name.to_owned(),
+        ns => ns.to_owned(),
     }
 }
 
@@ -879,6 +915,22 @@ mod tests {
                 .unwrap_or_else(|e| panic!("default of {}: {e}", s.name));
             assert!(!s.description.is_empty() && !s.description.contains('\n'));
         }
+    }
+
+    #[test]
+    fn robot_name_defaults_to_the_namespace() {
+        assert_eq!(robot_name("", "/robot_3/bagger_arbiter"), "robot_3");
+        assert_eq!(robot_name("", "/bagger_arbiter"), "bagger_arbiter");
+        assert_eq!(
+            robot_name("", "/site_a/arm_1/bagger_arbiter"),
+            "site_a/arm_1"
+        );
+        assert_eq!(robot_name("arm", "/robot_3/bagger_arbiter"), "arm");
+        let (_, s) = load(&[]).unwrap();
+        assert_eq!(s.deferred_action, DeferredAction::Safe);
+        let (_, s) = load(&[set("deferred_action", "novice")]).unwrap();
+        assert_eq!(s.deferred_action, DeferredAction::Novice);
+        refused(&[set("deferred_action", "wait")], "deferred_action");
     }
 
     #[test]
