@@ -194,6 +194,21 @@ def test_report_counts_successes_rohe_and_idle_steps(tmp_path: Path) -> None:
     assert fleet_report.main([str(tmp_path), "--robots", "2", "--experts", "1", "--episodes", "2"]) == 1
 
 
+def learner_seqs(record: Path) -> dict[str, set[int]]:
+    """robot -> the query seqs in the learner's bag (its /fleet/queries, FleetQuery)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    seqs: dict[str, set[int]] = {}
+    for path in sorted(record.rglob("*.mcap")):
+        with path.open("rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for _, channel, _, msg in reader.iter_decoded_messages():
+                if channel.topic == "/fleet/queries":
+                    seqs.setdefault(msg.robot, set()).add(int(msg.seq))
+    return seqs
+
+
 def test_fleet_of_three_shares_one_expert_and_one_learner(tmp_path: Path) -> None:
     why = can_make_namespaces()
     if why:
@@ -209,10 +224,15 @@ def test_fleet_of_three_shares_one_expert_and_one_learner(tmp_path: Path) -> Non
     assert (fleet["robots"], fleet["experts"], fleet["episodes"], fleet["finished_episodes"]) == ("3", "1", "2", "6")
     calls = 0
     versions = set()
+    # Every query of every robot reached the learner, durable in its bag, once.
+    learned = learner_seqs(out / "host" / "learner_record")
     for i in range(3):
         got = rows(out / f"robot_{i}" / "metrics.csv")
         assert [int(x["episode"]) for x in got] == [0, 1], (i, got)
         calls += sum(int(x["expert_calls"]) for x in got)
+        queries = sum(int(x["queries"]) for x in got)
+        seqs = learned.get(f"robot_{i}", set())
+        assert seqs == set(range(1, queries + 1)), (i, queries, sorted(seqs)[:5], len(seqs))
         # Episode 1 was gated with the learner's model of round 0, the same on every robot.
         versions.add(int(got[1]["model_version"]))
         arbiter = (out / f"robot_{i}" / "arbiter.log").read_text()
