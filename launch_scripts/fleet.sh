@@ -284,6 +284,20 @@ wait_up() {
 # The experts first (a Python start under load takes seconds): an arbiter that does not see its
 # expert's publisher within startup_wait_ms rebuilds its DDS side.
 for f in "${EXPERT_LOGS[@]}"; do wait_up "$f" "expert .* up"; done
+# expert_sees LOG: whether the expert (its LOG) has matched the arbiter both ways: its
+# expert/request reader a publisher, its expert/command writer a subscription (before the sim
+# starts, the arbiter's are the only ones in the robot's namespace).
+last_count() { grep -o "$2: [0-9]* $3(s) matched" "$1" 2>/dev/null | tail -n 1 | grep -o '[0-9]*' | head -n 1; }
+expert_sees() {
+    [[ "$(last_count "$1" expert/request publisher)" -ge 1 && "$(last_count "$1" expert/command subscription)" -ge 1 ]] 2>/dev/null
+}
+if [[ $INDEPENDENT -eq 0 ]]; then
+    # Each expert's one peer is the allocator (it forwards requests, relays answers).
+    for f in "${EXPERT_LOGS[@]}"; do
+        for _ in $(seq 600); do expert_sees "$f" && break; sleep 0.05; done
+        expert_sees "$f" || echo "[fleet] $(basename "$f" .log) has not matched the allocator both ways within 30 s" >&2
+    done
+fi
 
 # The robots: an arbiter each (novice in process, expert on demand, through the allocator).
 LEARNER=()
@@ -297,13 +311,6 @@ start_arbiter() { # I: robot i's arbiter
         -p mode:=lockstep -p "seed:=$((SEED + i))" -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM" \
         -p novice:=in_process -p expert_mode:=on_demand "${LEARNER[@]}" "${EXTRA[@]}"
     ARBITER_PID[$i]=$!
-}
-# expert_sees LOG: whether the expert (its LOG) has matched the arbiter both ways: its
-# expert/request reader a publisher, its expert/command writer a subscription (before the sim
-# starts, the arbiter's are the only ones in the robot's namespace).
-last_count() { grep -o "$2: [0-9]* $3(s) matched" "$1" 2>/dev/null | tail -n 1 | grep -o '[0-9]*' | head -n 1; }
-expert_sees() {
-    [[ "$(last_count "$1" expert/request publisher)" -ge 1 && "$(last_count "$1" expert/command subscription)" -ge 1 ]] 2>/dev/null
 }
 for ((i = 0; i < ROBOTS; i++)); do
     mkdir -p "$OUT/robot_$i/record"
