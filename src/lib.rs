@@ -12,6 +12,7 @@
 
 pub mod arbiter;
 pub mod core;
+pub mod fleet;
 pub mod msgs;
 pub mod record;
 pub mod replay;

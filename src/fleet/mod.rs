@@ -1,0 +1,3 @@
+//! The fleet (issue 15): many robots, few experts, one learner.
+
+pub mod allocator;
