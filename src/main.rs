@@ -29,6 +29,8 @@ enum Command {
     Recover(cli::recover::Args),
     /// Writes the queries of a recording (the training set D) as a NumPy .npz.
     Export(cli::export::Args),
+    /// The fleet's expert allocator: K experts shared by N robots' arbiters (issue 15).
+    Allocator(cli::allocator::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -40,5 +42,6 @@ fn main() -> anyhow::Result<()> {
         Command::Train(a) => cli::train::run(a),
         Command::Recover(a) => cli::recover::run(a),
         Command::Export(a) => cli::export::run(a),
+        Command::Allocator(a) => cli::allocator::run(a),
     }
 }

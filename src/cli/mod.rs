@@ -1,5 +1,6 @@
 //! The subcommands of the `bagger` binary, one module each, and the helpers they share
 //! (topic options, learner settings, progress display, one-line errors).
+pub mod allocator;
 pub mod arbiter;
 pub mod export;
 pub mod novice;
