@@ -1,4 +1,5 @@
-//! The fleet (issue 15, docs/fleet contract): N robots' arbiters and one learner for them all.
+//! The fleet (issue 15, docs/fleet contract): N robots' arbiters, K experts shared by them, and
+//! one learner for them all.
 //!
 //! - [`learner_node`]: `bagger learner` as a DDS-free type: the fleet's D (recorded to MCAP,
 //!   resumable), deduplicated by (robot, seq), the lockstep rounds, one model for the fleet.
@@ -7,11 +8,15 @@
 //! - [`client`]: the arbiter's side (`learner: fleet`): numbered queries kept until the
 //!   learner acknowledges them, the round wait at an episode END, the learner's model.
 //! - [`learner_dds`]: the thin DDS wrapper of the learner.
+//! - [`allocator`]: `bagger allocator` as a DDS-free type (K experts for N robots, priorities);
+//!   [`allocator_dds`]: its DDS wrapper.
 //!
 //! Topics (absolute, reliable): `/fleet/queries` (FleetQuery, keep last 1000),
 //! `/fleet/progress` (FleetProgress, keep last 100), `/fleet/ack` (FleetAck, latched),
 //! `/fleet/model` (FleetModel, latched).
 
+pub mod allocator;
+pub mod allocator_dds;
 pub mod client;
 pub mod learner_dds;
 pub mod learner_node;
