@@ -12,6 +12,7 @@
 //! `/fleet/progress` (FleetProgress, keep last 100), `/fleet/ack` (FleetAck, latched),
 //! `/fleet/model` (FleetModel, latched).
 
+pub mod arbiter_dds;
 pub mod client;
 pub mod learner_dds;
 pub mod learner_node;

@@ -62,6 +62,8 @@ struct Pubs {
     handover: Publisher<Handover>,
     /// io standard: the command goes out here instead (Float64MultiArray / Twist).
     std_command: Option<StdPublisher>,
+    /// learner fleet: `/fleet/queries`, `/fleet/progress`.
+    fleet: Option<crate::fleet::arbiter_dds::FleetPubs>,
 }
 
 impl DdsOutputs {
@@ -124,6 +126,16 @@ impl Outputs for DdsOutputs {
             log::error!("publishing the handover: {e:?}");
         }
     }
+    fn fleet_query(&mut self, q: crate::msgs::FleetQuery) {
+        if let Some(f) = &self.pubs.fleet {
+            f.query(q);
+        }
+    }
+    fn fleet_progress(&mut self, p: crate::msgs::FleetProgress) {
+        if let Some(f) = &self.pubs.fleet {
+            f.progress(p);
+        }
+    }
     fn train(&mut self, job: TrainJob) {
         let tx = self.trained.clone();
         tokio::task::spawn_blocking(move || {
@@ -150,6 +162,8 @@ struct DdsSide {
     episode: Subscription<EpisodeEvent>,
     /// io standard: its subscriptions and services.
     std: Option<StdSide>,
+    /// learner fleet: `/fleet/ack`, `/fleet/model`.
+    fleet: Option<crate::fleet::arbiter_dds::FleetSubs>,
 }
 
 /// The resolved names of the node's topics.
@@ -168,6 +182,7 @@ impl DdsSide {
         remaps: &[Remap],
         options: NodeOptions,
         standard: Option<(&StandardConfig, &str)>,
+        fleet: bool,
     ) -> Result<(DdsSide, Pubs, TopicNames), RosError> {
         let (ctx, mut node) = open_node(id, options)?;
         let n = &mut node;
@@ -235,6 +250,11 @@ impl DdsSide {
             }
             None => (None, None),
         };
+        let (fleet_pubs, fleet_subs) = match fleet {
+            true => crate::fleet::arbiter_dds::open(&mut node, id, remaps)
+                .map(|(p, s)| (Some(p), Some(s)))?,
+            false => (None, None),
+        };
         let spinner = Spinner::start(&mut node)?;
         let side = DdsSide {
             ctx,
@@ -245,6 +265,7 @@ impl DdsSide {
             expert,
             episode,
             std,
+            fleet: fleet_subs,
         };
         let pubs = Pubs {
             command,
@@ -255,6 +276,7 @@ impl DdsSide {
             expert_request,
             handover,
             std_command,
+            fleet: fleet_pubs,
         };
         let names = TopicNames {
             obs: obs_topic,
@@ -278,8 +300,9 @@ impl DdsSide {
             expert,
             episode,
             std,
+            fleet,
         } = self;
-        drop((pubs, obs, novice, expert, episode, std));
+        drop((pubs, obs, novice, expert, episode, std, fleet));
         spinner.stop(node).await;
         drop(ctx);
     }
@@ -301,7 +324,6 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     init_logging(ros.log_level.as_deref());
     // The arbiter receives no PolicyUpdate: every sample it reads fits the lower limit (a
     // Command or Observation at the decoders' 65 536 elements is 512 KiB).
-    super::limit_message_sizes(super::MAX_SAMPLE_BYTES);
     let id = NodeIdentity::new(&ros, NODE_NAME);
     let fqn = id.fully_qualified_name();
     let specs = param_specs();
@@ -310,6 +332,13 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         log::warn!("{origin}: {name} is not a parameter of {NODE_NAME}; ignored");
     }
     let settings = Settings::from_params(&params)?;
+    // learner fleet: the FleetModel is as large as a PolicyUpdate.
+    let fleet = settings.fleet.enabled;
+    super::limit_message_sizes(if fleet {
+        super::MAX_POLICY_SAMPLE_BYTES
+    } else {
+        super::MAX_SAMPLE_BYTES
+    });
     // Everything read from disk before DDS starts: a bad file costs no participant.
     let resume = opts.resume.as_deref().map(resume).transpose()?;
     let model = match &opts.model {
@@ -352,7 +381,8 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     let standard_cfg = (settings.standard.io == Io::Standard).then(|| settings.standard.clone());
     let frame_id = settings.frame_id.clone();
     let std_args = standard_cfg.as_ref().map(|c| (c, frame_id.as_str()));
-    let (mut dds, pubs, names) = DdsSide::open(&id, &remaps, node_options(&current), std_args)?;
+    let (mut dds, pubs, names) =
+        DdsSide::open(&id, &remaps, node_options(&current), std_args, fleet)?;
     let std_names = dds.std.as_ref().map(|s| s.names.clone());
     let queries_topic = id.resolve(QUERIES_TOPIC, &remaps)?;
 
@@ -449,7 +479,8 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 arb.on_parameter(&name, &v);
                 current.insert(name, v);
             }
-            let (new, pubs, _) = DdsSide::open(&id, &remaps, node_options(&current), std_args)?;
+            let (new, pubs, _) =
+                DdsSide::open(&id, &remaps, node_options(&current), std_args, fleet)?;
             let old = std::mem::replace(&mut dds, new);
             let old_pubs = out.replace(pubs);
             old.close(old_pubs).await;
@@ -502,6 +533,8 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
             .map(|f| f.config().control_period);
         let mut control = tokio::time::interval(timer_period.unwrap_or(Duration::from_secs(3600)));
         control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut fleet_ack = dds.fleet.as_ref().map(|f| Box::pin(f.ack.async_stream()));
+        let mut fleet_model = dds.fleet.as_ref().map(|f| Box::pin(f.model.async_stream()));
 
         loop {
             let deadline = arb.next_deadline();
@@ -554,6 +587,14 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                     None => arb.on_deadline(Instant::now(), &mut out),
                 },
                 Some(t) = train_rx.recv() => arb.on_trained(t, &mut out),
+                Some(r) = crate::fleet::arbiter_dds::next_of(&mut fleet_ack) => match r {
+                    Ok((a, _)) => arb.on_fleet_ack(a, &mut out),
+                    Err(e) => arb.on_malformed("fleet ack", &e),
+                },
+                Some(r) = crate::fleet::arbiter_dds::next_of(&mut fleet_model) => match r {
+                    Ok((m, _)) => arb.on_fleet_model(m, &mut out),
+                    Err(e) => arb.on_malformed("fleet model", &e),
+                },
                 Some((name, v)) = param_rx.recv() => arb.on_parameter(&name, &v),
                 _ = diag_tick.tick() => arb.on_tick(Instant::now(), &mut out),
                 _ = &mut late_match, if !expert_matched => {

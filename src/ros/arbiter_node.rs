@@ -45,9 +45,10 @@ use crate::core::gate::{build_gate, GateConfig, GateKind};
 use crate::core::kmode::{self, KChoice, KMode};
 use crate::core::learner::Learner;
 use crate::core::model::Model;
+use crate::fleet::client::FleetClient;
 use crate::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, Handover,
-    Header, Observation, PolicyUpdate, Source,
+    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, FleetAck,
+    FleetModel, FleetProgress, FleetQuery, Handover, Header, Observation, PolicyUpdate, Source,
 };
 use crate::record::Resume;
 
@@ -73,6 +74,10 @@ pub trait Outputs {
     fn expert_request(&mut self, r: ExpertRequest);
     /// The latched `arbiter/handover`: who is in control changed.
     fn handover(&mut self, h: Handover);
+    /// `/fleet/queries` (learner fleet): a durable query, or one sent again.
+    fn fleet_query(&mut self, q: FleetQuery);
+    /// `/fleet/progress` (learner fleet): an episode END processed.
+    fn fleet_progress(&mut self, p: FleetProgress);
 }
 
 /// One retrain, self-contained: [`TrainJob::run`] is a pure, blocking function of it.
@@ -221,6 +226,8 @@ pub struct ArbiterNode {
     novice_scratch: Vec<f64>,
     /// Standard io's lock: while set, every command goes out as this one (see [`Self::set_lock`]).
     lock_command: Option<Vec<f64>>,
+    /// `learner: fleet`: the fleet's learner trains; see [`crate::fleet::client`].
+    fleet: Option<FleetClient>,
 }
 
 impl ArbiterNode {
@@ -240,6 +247,21 @@ impl ArbiterNode {
         let mut next_version: u64 = 1;
         let mut prior_files = Vec::new();
         let mut last_episode_processed: i64 = -1;
+        let fleet = settings.fleet.enabled.then(|| {
+            let name = match settings.fleet.robot_name.as_str() {
+                "" => crate::fleet::client::robot_name_of(&fqn),
+                n => n.to_owned(),
+            };
+            let resumed = resume.as_ref().map_or(&[][..], |r| &r.queries[..]);
+            FleetClient::new(
+                name,
+                settings.fleet.timeout,
+                settings.arbiter.mode == Mode::Lockstep,
+                obs_dim,
+                act_dim,
+                resumed,
+            )
+        });
         if let Some(r) = resume {
             let mut skipped = 0usize;
             for q in &r.queries {
@@ -310,6 +332,7 @@ impl ArbiterNode {
             step_work: StepTiming::new(),
             novice_scratch: Vec::new(),
             lock_command: None,
+            fleet,
             settings,
             fqn,
             arb,
@@ -324,7 +347,10 @@ impl ArbiterNode {
         if let Some(m) = self.arb.model().cloned() {
             publish_policy(out, &m);
         }
-        if self.data.len() >= self.min_samples() && self.arb.model().is_none() {
+        if self.data.len() >= self.min_samples()
+            && self.arb.model().is_none()
+            && self.fleet.is_none()
+        {
             log::info!("training on the {} resumed queries", self.data.len());
             self.start_training(out);
         }
@@ -399,6 +425,7 @@ impl ArbiterNode {
     pub fn on_episode(&mut self, ev: EpisodeEvent, now: Instant, out: &mut dyn Outputs) {
         match ev.kind {
             EpisodeEvent::START => {
+                self.fleet_boundary(out);
                 let outs = self.arb.start_episode(ev.episode);
                 self.emit_all(outs, out);
                 self.rec.episode(&ev);
@@ -421,6 +448,10 @@ impl ArbiterNode {
             unrecorded: self.rec.lost() - self.lost_before_episode,
         });
         self.lost_before_episode = self.rec.lost();
+        if self.fleet.is_some() {
+            self.fleet_end_episode(&ev, &stats, now, out);
+            return;
+        }
         let processed = i64::from(ev.episode);
         let nothing_to_learn = self.data.len() < self.min_samples()
             || (self.settings.gate.gate == GateKind::ExpertOnly
@@ -548,6 +579,7 @@ impl ArbiterNode {
     /// Once a second: the diagnostics; a failed recording tries to come back.
     pub fn on_tick(&mut self, now: Instant, out: &mut dyn Outputs) {
         self.rec.retry(now);
+        self.fleet_tick(now, out);
         let rec_state = self.rec.state.clone();
         let snap = Snapshot {
             node_fqn: &self.fqn,
@@ -769,7 +801,12 @@ impl ArbiterNode {
             let durable = matches!(self.rec.state, RecordingState::Off) || self.rec.query(q);
             if durable {
                 match self.data.push(&q.observation, &q.expert_action) {
-                    Ok(()) => self.queries_total += 1,
+                    Ok(()) => {
+                        self.queries_total += 1;
+                        if let Some(f) = self.fleet.as_mut() {
+                            out.fleet_query(f.query(q));
+                        }
+                    }
                     // Validated by the arbiter; cannot happen, but must not be acknowledged.
                     Err(e) => {
                         log::error!("query not added to D: {e}");
@@ -818,5 +855,132 @@ fn publish_policy(out: &mut dyn Outputs, m: &Model) {
             model: bytes,
         }),
         Err(e) => log::error!("serialising policy {}: {e}", m.version),
+    }
+}
+
+// ---- learner: fleet (src/fleet/client.rs holds the logic) ----
+impl ArbiterNode {
+    /// The fleet's view of this arbiter (`learner: fleet`).
+    pub fn fleet(&self) -> Option<&FleetClient> {
+        self.fleet.as_ref()
+    }
+
+    /// `/fleet/ack`: acknowledged queries are dropped; a waiting END goes on when its round is
+    /// done.
+    pub fn on_fleet_ack(&mut self, a: FleetAck, out: &mut dyn Outputs) {
+        let Some(f) = self.fleet.as_mut() else {
+            return;
+        };
+        if let Some(e) = f.on_ack(&a) {
+            self.fleet_release(e, out);
+        }
+    }
+
+    /// `/fleet/model`: swapped in now (real time, or at the END waiting for it), else at the
+    /// next episode boundary.
+    pub fn on_fleet_model(&mut self, m: FleetModel, out: &mut dyn Outputs) {
+        let Some(f) = self.fleet.as_mut() else {
+            return;
+        };
+        match f.on_model(&m) {
+            Ok(Some(u)) => self.fleet_swap(u, out),
+            Ok(None) => {}
+            Err(e) => {
+                self.on_malformed("fleet model", &format_args!("{e}"));
+                log::error!(
+                    "fleet model refused: {e}; keeping model {}",
+                    self.arb.model_version()
+                );
+            }
+        }
+    }
+
+    fn fleet_swap(&mut self, u: crate::fleet::client::FleetUpdate, out: &mut dyn Outputs) {
+        let k = if u.k.is_finite() { u.k } else { self.fixed_k };
+        log::info!(
+            "fleet model v{} (round {}) swapped in, k {k:.3}",
+            u.model.version,
+            u.round
+        );
+        self.next_version = self.next_version.max(u.model.version + 1);
+        if k != self.gate_cfg.k {
+            let mut g = self.gate_cfg.clone();
+            g.k = k;
+            match build_gate(&g) {
+                Ok(gate) => {
+                    self.arb.set_gate(gate);
+                    self.gate_cfg = g;
+                    self.k_calibrated = u.k.is_finite();
+                    self.k_source = if self.k_calibrated {
+                        format!("the fleet learner's, model {}", u.model.version)
+                    } else {
+                        "parameter".to_owned()
+                    };
+                }
+                Err(e) => log::error!("fleet k = {k} refused by the gate: {e}"),
+            }
+        }
+        publish_policy(out, &u.model);
+        self.arb.set_model(Some(Arc::new(u.model)));
+    }
+
+    /// At an episode boundary: the model kept for it.
+    fn fleet_boundary(&mut self, out: &mut dyn Outputs) {
+        if let Some(u) = self.fleet.as_mut().and_then(FleetClient::take_pending) {
+            self.fleet_swap(u, out);
+        }
+    }
+
+    fn fleet_end_episode(
+        &mut self,
+        ev: &EpisodeEvent,
+        stats: &EpisodeStats,
+        now: Instant,
+        out: &mut dyn Outputs,
+    ) {
+        self.fleet_boundary(out);
+        let Some(f) = self.fleet.as_mut() else {
+            return;
+        };
+        let queries = stats
+            .queries
+            .saturating_sub(self.waiting_logs.last().map_or(0, |l| l.unrecorded));
+        out.fleet_progress(f.progress(
+            ev.episode,
+            ev.episode_return,
+            ev.length,
+            queries,
+            stats.expert,
+            0,
+        ));
+        if f.end_episode(ev.episode, now) {
+            self.fleet_release(ev.episode, out);
+        }
+    }
+
+    /// Episode `e` counts as processed: the status says so (the lockstep sim goes on).
+    fn fleet_release(&mut self, e: u32, out: &mut dyn Outputs) {
+        self.fleet_boundary(out);
+        self.last_episode_processed = self.last_episode_processed.max(i64::from(e));
+        self.flush_logs(None);
+        out.status(self.status());
+    }
+
+    fn fleet_tick(&mut self, now: Instant, out: &mut dyn Outputs) {
+        let Some(f) = self.fleet.as_mut() else {
+            return;
+        };
+        let (resend, released) = f.poll(now);
+        for q in resend {
+            out.fleet_query(q);
+        }
+        if let Some(e) = released {
+            log::warn!(
+                "learner away: no round {e} from the fleet learner in {:.1} s; going on with model {}",
+                f.timeout().as_secs_f64(),
+                self.arb.model_version()
+            );
+            self.fleet_release(e, out);
+        }
     }
 }

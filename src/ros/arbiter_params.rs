@@ -333,6 +333,8 @@ pub fn param_specs() -> Vec<ParamSpec> {
     ];
     // The standard interfaces (io: standard; README, "Next to ros2_control").
     specs.extend(super::standard_io::param_specs(true));
+    // The fleet (issue 15): learner, robot_name, learner_timeout_ms.
+    specs.extend(crate::fleet::client::param_specs());
     specs
 }
 
@@ -381,6 +383,8 @@ pub struct Settings {
     pub novice_in_process: bool,
     /// The standard interfaces (`io`, topics, tick, lock); used when `io` is standard.
     pub standard: super::standard_io::StandardConfig,
+    /// `learner: fleet`: the fleet's learner trains (src/fleet/client.rs).
+    pub fleet: crate::fleet::client::FleetConfig,
 }
 
 /// A duration parameter in ms (already range-checked; checked again, never a panic).
@@ -525,6 +529,7 @@ impl Settings {
             expert_mode,
             novice_in_process: p.string("novice")? == "in_process",
             standard: super::standard_io::StandardConfig::from_params(p, obs_dim, act_dim)?,
+            fleet: crate::fleet::client::FleetConfig::from_params(p)?,
         })
     }
 }

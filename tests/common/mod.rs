@@ -6,8 +6,8 @@
 use std::path::Path;
 
 use bagger::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, Handover,
-    Header, Observation, PolicyUpdate,
+    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, FleetProgress,
+    FleetQuery, Handover, Header, Observation, PolicyUpdate,
 };
 use bagger::record::Resume;
 use bagger::ros::arbiter_node::{ArbiterNode, NodeInit, Outputs, TrainJob};
@@ -30,6 +30,8 @@ pub struct Captured {
     pub jobs: Vec<TrainJob>,
     pub requests: Vec<ExpertRequest>,
     pub handovers: Vec<Handover>,
+    pub fleet_queries: Vec<FleetQuery>,
+    pub fleet_progress: Vec<FleetProgress>,
     /// Command and decision (episode, step, kind) in the order they were handed out.
     pub order: Vec<(u32, u32, &'static str)>,
 }
@@ -60,6 +62,12 @@ impl Outputs for Captured {
     }
     fn handover(&mut self, h: Handover) {
         self.handovers.push(h);
+    }
+    fn fleet_query(&mut self, q: FleetQuery) {
+        self.fleet_queries.push(q);
+    }
+    fn fleet_progress(&mut self, p: FleetProgress) {
+        self.fleet_progress.push(p);
     }
 }
 
