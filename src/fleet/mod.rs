@@ -17,6 +17,7 @@
 
 pub mod allocator;
 pub mod allocator_dds;
+pub mod arbiter_dds;
 pub mod client;
 pub mod learner_dds;
 pub mod learner_node;

@@ -345,6 +345,8 @@ pub fn param_specs() -> Vec<ParamSpec> {
     ];
     // The standard interfaces (io: standard; README, "Next to ros2_control").
     specs.extend(super::standard_io::param_specs(true));
+    // The fleet (issue 15): learner, robot_name, learner_timeout_ms.
+    specs.extend(crate::fleet::client::param_specs());
     specs
 }
 
@@ -397,6 +399,8 @@ pub struct Settings {
     pub deferred_action: DeferredAction,
     /// The standard interfaces (`io`, topics, tick, lock); used when `io` is standard.
     pub standard: super::standard_io::StandardConfig,
+    /// `learner: fleet`: the fleet's learner trains (src/fleet/client.rs).
+    pub fleet: crate::fleet::client::FleetConfig,
 }
 
 /// A duration parameter in ms (already range-checked; checked again, never a panic).
@@ -547,6 +551,7 @@ impl Settings {
                     .ok_or_else(|| bad("deferred_action", format!("{v:?}: safe|novice")))?
             },
             standard: super::standard_io::StandardConfig::from_params(p, obs_dim, act_dim)?,
+            fleet: crate::fleet::client::FleetConfig::from_params(p)?,
         })
     }
 }
