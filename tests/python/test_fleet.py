@@ -243,6 +243,16 @@ def test_fleet_of_three_shares_one_expert_and_one_learner(tmp_path: Path) -> Non
     answers = fleet_report.expert_answers(out / "host")
     assert set(answers) == {"expert_0"}, answers
     assert answers["expert_0"][0] == calls > 0, (answers, calls)
+    # The allocator's shutdown lines: `robot R granted G deferred D answered A`.
+    alloc = {m[0]: tuple(map(int, m[1:])) for m in re.findall(
+        r"robot (robot_\d+) granted (\d+) deferred (\d+) answered (\d+)", (out / "host" / "allocator.log").read_text())}
+    assert set(alloc) == {"robot_0", "robot_1", "robot_2"}, alloc
+    assert sum(g for g, _, _ in alloc.values()) == answers["expert_0"][0], (alloc, answers)
+    for i, r in enumerate(robots):
+        granted, deferred, answered = alloc[f"robot_{i}"]
+        robot_calls = sum(int(x["expert_calls"]) for x in rows(out / f"robot_{i}" / "metrics.csv"))
+        assert granted == answered == robot_calls, (i, alloc, robot_calls)
+        assert deferred >= int(r["idle_steps"]), (i, alloc, r)  # (a deferred label-only request idles nothing)
     assert int(fleet["idle_steps"]) == sum(int(r["idle_steps"]) for r in robots) > 0, fleet
     assert int(fleet["queries"]) > 0
     assert not still_running(out)
