@@ -21,6 +21,8 @@ enum Command {
     Arbiter(cli::arbiter::Args),
     /// The ROS 2 novice node: serves the policy the arbiter trains.
     Novice(cli::novice::Args),
+    /// The fleet's learner: the queries of N arbiters (learner:=fleet), one model for all.
+    Learner(cli::learner::Args),
     /// Replays MCAP bags through a gate offline; sweeps and calibrates tau.
     Replay(cli::replay::Args),
     /// Trains a model file from the queries in recordings.
@@ -36,6 +38,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Arbiter(a) => cli::arbiter::run(a),
         Command::Novice(a) => cli::novice::run(a),
+        Command::Learner(a) => cli::learner::run(a),
         Command::Replay(a) => cli::replay::run(a),
         Command::Train(a) => cli::train::run(a),
         Command::Recover(a) => cli::recover::run(a),

@@ -2,6 +2,7 @@
 //! (topic options, learner settings, progress display, one-line errors).
 pub mod arbiter;
 pub mod export;
+pub mod learner;
 pub mod novice;
 pub mod recover;
 pub mod replay;
