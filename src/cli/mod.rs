@@ -3,6 +3,7 @@
 pub mod allocator;
 pub mod arbiter;
 pub mod export;
+pub mod learner;
 pub mod novice;
 pub mod recover;
 pub mod replay;
