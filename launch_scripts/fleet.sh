@@ -270,8 +270,8 @@ else
         -p "robots:=[${list%,}]" -p "experts:=$EXPERTS" -p "priority:=$PRIORITY" \
         -p "min_int_steps:=$MIN_INT" -p "seed:=$SEED"
     mkdir -p "$OUT/host/learner_record"
-    spawn host learner "$OUT/host/learner.log" "$BAGGER" learner --params-file "$PARAMS" \
-        --ros-args -r __ns:=/fleet -p "robots:=$ROBOTS" -p "record_dir:=$OUT/host/learner_record" \
+    spawn host learner "$OUT/host/learner.log" "$BAGGER" learner --record-dir "$OUT/host/learner_record" \
+        --ros-args --params-file "$PARAMS" -r __ns:=/fleet -p "robots:=$ROBOTS" \
         -p mode:=lockstep -p "seed:=$SEED" -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM"
 fi
 
