@@ -307,7 +307,7 @@ REPLACED=()  # arbiters stopped and started again
 start_arbiter() { # I: robot i's arbiter
     local i="$1" r="robot_$1"
     spawn "$r" "arbiter($r)" "$OUT/$r/arbiter.log" "$BAGGER" arbiter --record-dir "$OUT/$r/record" \
-        --ros-args --params-file "$PARAMS" -r "__ns:=/$r" -p "robot_name:=$r" \
+        --ros-args --params-file "$PARAMS" -r "__ns:=/$r" -p "robot_name:=$r" -p "frame_id:=$r" \
         -p mode:=lockstep -p "seed:=$((SEED + i))" -p "obs_dim:=$OBS_DIM" -p "act_dim:=$ACT_DIM" \
         -p novice:=in_process -p expert_mode:=on_demand "${LEARNER[@]}" "${EXTRA[@]}"
     ARBITER_PID[$i]=$!

@@ -52,7 +52,7 @@ class ExpertNode:
         self.compute_s = 0.0
         self.sensitivity = 0.0
         self._episode: int | None = None
-        self._answered_steps: set[tuple[int, int]] = set()
+        self._answered_steps: set[tuple[str, str, int, int]] = set()
         self._rng = np.random.default_rng(0)
         self._lock = threading.Lock()
         # Matches logged both ways (see _on_matched): fleet.sh starts a robot once its arbiter is
@@ -79,7 +79,10 @@ class ExpertNode:
         self._answer(msg.episode, msg.step, msg.data, msg.header.frame_id)
 
     def _on_request(self, msg: ExpertRequest) -> None:
-        key = (int(msg.episode), int(msg.step))
+        # One expert may serve a fleet (bagger allocator forwards every robot's requests): the
+        # robots' steps are told apart by ExpertRequest.robot (bagger_msgs with issue 15's
+        # fields) or else the header's frame (fleet.sh gives each arbiter its own frame_id).
+        key = (str(getattr(msg, "robot", "")), msg.header.frame_id, int(msg.episode), int(msg.step))
         with self._lock:
             if key in self._answered_steps:
                 self.duplicates += 1
