@@ -221,13 +221,23 @@ fn run_fleet(
                 // The expert answers at once.
                 if let Action::Forward {
                     expert,
-                    episode,
+                    robot,
                     step,
+                    as_episode,
+                    as_step,
                     ..
                 } = act
                 {
-                    let relayed = a.on_answer(expert, episode, step, ms(t0, t));
-                    assert!(matches!(relayed[..], [Action::Relay { .. }]));
+                    let relayed = a.on_answer(expert, as_episode, as_step, ms(t0, t));
+                    assert_eq!(
+                        relayed,
+                        vec![Action::Relay {
+                            expert,
+                            robot,
+                            episode: 0,
+                            step
+                        }]
+                    );
                 }
             }
             trace.push(a.holders());
@@ -409,4 +419,52 @@ fn two_experts_serve_two_robots_at_once() {
             ..
         }
     ));
+}
+
+#[test]
+fn the_expert_sees_its_own_numbering_and_answers_go_back_in_the_robots() {
+    let t0 = Instant::now();
+    let mut a = Allocator::new(cfg(2, 1, Priority::Ucb, 0));
+    let ids = |acts: Vec<Action>| match one(acts) {
+        Action::Forward {
+            as_episode,
+            as_step,
+            robot,
+            ..
+        } => (robot, as_episode, as_step),
+        other => panic!("{other:?}"),
+    };
+    // Robot 0, steps 7 and 8 of episode 3: the expert's episode 0, steps 0 and 1.
+    let r = |robot, step| Request {
+        episode: 3,
+        ..req(robot, step, 1.0)
+    };
+    assert_eq!(ids(a.on_request(r(0, 7), t0)), (0, 0, 0));
+    a.on_answer(0, 0, 0, t0);
+    assert_eq!(ids(a.on_request(r(0, 8), t0)), (0, 0, 1));
+    assert_eq!(
+        one(a.on_answer(0, 0, 1, t0)),
+        Action::Relay {
+            expert: 0,
+            robot: 0,
+            episode: 3,
+            step: 8
+        }
+    );
+    // Robot 0 stops asking; robot 1 asks for the same (episode, step) robot 0 had: a new
+    // episode for the expert (it resets), not a duplicate it would drop.
+    a.on_tick(ms(t0, 300));
+    assert_eq!(ids(a.on_request(r(1, 8), ms(t0, 301))), (1, 1, 0));
+    assert_eq!(
+        one(a.on_answer(0, 1, 0, ms(t0, 302))),
+        Action::Relay {
+            expert: 0,
+            robot: 1,
+            episode: 3,
+            step: 8
+        }
+    );
+    // The robot's numbers are not the expert's: an answer in them is dropped.
+    a.on_request(r(1, 9), ms(t0, 303));
+    assert!(a.on_answer(0, 3, 9, ms(t0, 304)).is_empty());
 }

@@ -18,6 +18,12 @@
 //!   expert whose answer does not come within `answer_timeout` is freed (the robot's step is
 //!   deferred, reason `answer_timeout`).
 //!
+//! The expert sees its own `(episode, step)` numbering ([`Action::Forward`]'s `as_episode`,
+//! `as_step`): a new episode whenever it starts serving another robot or another episode of
+//! the same robot (so a stateful expert resets there), steps counting up within it. Robots run
+//! the same step numbers at once, and an expert answers each `(episode, step)` once; the
+//! answer is relayed with the robot's own numbers.
+//!
 //! Priorities (higher first; ties broken by a seeded random draw, as Fleet-DAgger's):
 //! - [`Priority::Ucb`]: BAgger's margin `ucb - tau` (= mu + k sigma - tau); a robot whose gate
 //!   has no estimate (no model yet: NaN) ranks first;
@@ -113,14 +119,17 @@ impl DeferReason {
 /// What to send.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Action {
-    /// The robot's request for `(episode, step)` goes to expert `expert`.
+    /// The robot's request for `(episode, step)` goes to expert `expert`, numbered
+    /// `(as_episode, as_step)` for it.
     Forward {
         expert: usize,
         robot: usize,
         episode: u32,
         step: u32,
+        as_episode: u32,
+        as_step: u32,
     },
-    /// Expert `expert`'s answer for `(episode, step)` goes to robot `robot`.
+    /// Expert `expert`'s answer goes to robot `robot`, for the robot's `(episode, step)`.
     Relay {
         expert: usize,
         robot: usize,
@@ -180,7 +189,19 @@ struct Ask {
 struct Outstanding {
     episode: u32,
     step: u32,
+    /// The numbers the expert was sent.
+    as_episode: u32,
+    as_step: u32,
     sent: Instant,
+}
+
+/// An expert's own numbering of what it is asked.
+#[derive(Debug, Clone, Copy, Default)]
+struct Numbering {
+    episode: u32,
+    next_step: u32,
+    /// The robot and episode its current episode serves.
+    serving: Option<(usize, u32)>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -199,6 +220,7 @@ pub struct Allocator {
     cfg: AllocatorConfig,
     rng: CoreRng,
     holds: Vec<Option<Hold>>,
+    numbering: Vec<Numbering>,
     asks: Vec<Option<Ask>>,
     counters: Vec<RobotCounters>,
     fleet: FleetCounters,
@@ -226,6 +248,7 @@ impl Allocator {
         Allocator {
             rng: rng_from_key(crate::core::rng::derive(cfg.seed, 0xA110C)),
             holds: vec![None; cfg.experts],
+            numbering: vec![Numbering::default(); cfg.experts],
             asks: vec![None; cfg.robots],
             counters: vec![RobotCounters::default(); cfg.robots],
             fleet: FleetCounters::default(),
@@ -294,11 +317,24 @@ impl Allocator {
     }
 
     fn forward(&mut self, j: usize, r: &Request, now: Instant, out: &mut Vec<Action>) {
+        let n = &mut self.numbering[j];
+        let serving = Some((r.robot, r.episode));
+        if n.serving != serving {
+            if n.serving.is_some() {
+                n.episode = n.episode.wrapping_add(1);
+            }
+            n.serving = serving;
+            n.next_step = 0;
+        }
+        let (as_episode, as_step) = (n.episode, n.next_step);
+        n.next_step = n.next_step.wrapping_add(1);
         if let Some(h) = self.holds[j].as_mut() {
             h.active = now;
             h.outstanding = Some(Outstanding {
                 episode: r.episode,
                 step: r.step,
+                as_episode,
+                as_step,
                 sent: now,
             });
         }
@@ -308,6 +344,8 @@ impl Allocator {
             robot: r.robot,
             episode: r.episode,
             step: r.step,
+            as_episode,
+            as_step,
         });
     }
 
@@ -412,8 +450,9 @@ impl Allocator {
         self.asks[robot].map_or((0, 0), |a| (a.episode, a.step.saturating_add(1)))
     }
 
-    /// Expert `expert` answered `(episode, step)`: relayed to the robot it was asked for,
-    /// when that request is still outstanding; anything else is dropped.
+    /// Expert `expert` answered `(episode, step)` (its own numbers, see [`Action::Forward`]):
+    /// relayed to the robot it was asked for, when that request is still outstanding;
+    /// anything else is dropped.
     pub fn on_answer(
         &mut self,
         expert: usize,
@@ -426,18 +465,20 @@ impl Allocator {
         match hold {
             Some(h)
                 if h.outstanding
-                    .is_some_and(|o| o.episode == episode && o.step == step) =>
+                    .is_some_and(|o| o.as_episode == episode && o.as_step == step) =>
             {
-                h.outstanding = None;
+                let o = h.outstanding.take();
                 h.active = now;
                 let robot = h.robot;
                 self.counters[robot].answered += 1;
-                out.push(Action::Relay {
-                    expert,
-                    robot,
-                    episode,
-                    step,
-                });
+                if let Some(o) = o {
+                    out.push(Action::Relay {
+                        expert,
+                        robot,
+                        episode: o.episode,
+                        step: o.step,
+                    });
+                }
             }
             _ => self.fleet.answers_dropped += 1,
         }

@@ -4,7 +4,9 @@
 //! publishes `/R/expert/command` (the expert's answer, relayed unchanged) and
 //! `/R/expert/deferred` (bagger_msgs/ExpertDeferral). For each expert j < `experts`: publishes
 //! `/fleet/expert_<j>/expert/request` (the robot's request, forwarded unchanged) and
-//! subscribes `/fleet/expert_<j>/expert/command`. `/diagnostics` once a second (one status per
+//! subscribes `/fleet/expert_<j>/expert/command`; a forwarded request carries the expert's own
+//! `(episode, step)` numbering and the answer goes back with the robot's (see
+//! [`super::allocator`]). `/diagnostics` once a second (one status per
 //! robot with its counters, one for the experts); at shutdown one line per robot:
 //! `robot R granted G deferred D answered A`.
 
@@ -446,15 +448,30 @@ pub async fn run_allocator(opts: AllocatorOptions) -> Result<(), RosError> {
             };
             for a in actions {
                 match a {
-                    Action::Forward { expert, robot, .. } => {
-                        if let Some(m) = last_request[robot].clone() {
+                    Action::Forward {
+                        expert,
+                        robot,
+                        as_episode,
+                        as_step,
+                        ..
+                    } => {
+                        if let Some(mut m) = last_request[robot].clone() {
+                            m.episode = as_episode;
+                            m.step = as_step;
                             if let Err(e) = experts[expert].request.publish(m) {
                                 log::error!("forwarding to expert {expert}: {e:?}");
                             }
                         }
                     }
-                    Action::Relay { robot, .. } => {
-                        if let Some(c) = answer.clone() {
+                    Action::Relay {
+                        robot,
+                        episode,
+                        step,
+                        ..
+                    } => {
+                        if let Some(mut c) = answer.clone() {
+                            c.episode = episode;
+                            c.step = step;
                             if let Err(e) = robots[robot].command.publish(c) {
                                 log::error!("relaying to {}: {e:?}", names[robot]);
                             }
