@@ -308,3 +308,31 @@ fn a_malformed_fleet_model_is_refused_and_the_old_one_stays() {
     assert_eq!(a.arbiter().model_version(), 0);
     assert!(o.policies.is_empty());
 }
+
+#[test]
+fn an_ack_that_overtakes_its_model_waits_for_the_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = Instant::now();
+    let mut l = learner(1, &tmp.path().join("fleet"));
+    let mut lout = LOut::default();
+    let mut a = robot("robot_0", "60000", &tmp.path().join("r0"));
+    let mut o = Captured::default();
+    episode(&mut a, &mut o, 0, 12, t);
+    l.on_queries(std::mem::take(&mut o.fleet_queries), t, &mut lout);
+    for p in std::mem::take(&mut o.fleet_progress) {
+        l.on_progress(p, t, &mut lout);
+    }
+    let job = lout.jobs.pop().unwrap();
+    l.on_trained(job.run(), t, &mut lout);
+    // DDS delivers the round's ack before its model (two topics).
+    a.on_fleet_ack(lout.acks.last().unwrap().clone(), &mut o);
+    assert_eq!(
+        processed(&o),
+        -1,
+        "round 0 is done, but its model is not here"
+    );
+    a.on_fleet_model(lout.models.pop().unwrap(), &mut o);
+    assert_eq!(processed(&o), 0);
+    assert_eq!(o.statuses.last().unwrap().model_version, 1);
+    assert_eq!(a.arbiter().model_version(), 1);
+}

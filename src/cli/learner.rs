@@ -26,7 +26,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // Every parameter checked before DDS opens: one line on stderr naming the parameter.
     if args.ros_args.first().is_none_or(|a| a == "--ros-args") {
         if let Err(e) = learner_params::load_settings(&args.ros_args) {
-            let line = e.to_string().split_whitespace().collect::<Vec<_>>().join(" ");
+            let line = e
+                .to_string()
+                .split_whitespace()
+                .collect::<Vec<_>>()
+                .join(" ");
             eprintln!("bagger learner: {line}");
             std::process::exit(super::arbiter::BAD_PARAMETERS);
         }

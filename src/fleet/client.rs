@@ -132,8 +132,12 @@ pub struct FleetClient {
     /// The END waiting for the learner's round, and since when.
     waiting: Option<(u32, Instant)>,
     pending: Option<FleetUpdate>,
-    /// The newest model version received (older ones, a latched one again, are ignored).
+    /// The newest model version received, used or refused (older ones, a latched one again,
+    /// are ignored).
     newest: u64,
+    /// The model version of the learner's last ack: an END goes on only once that model is
+    /// here too (the ack may overtake its model: two topics).
+    ack_version: u64,
     timeouts: u64,
 }
 
@@ -163,6 +167,7 @@ impl FleetClient {
             waiting: None,
             pending: None,
             newest: 0,
+            ack_version: 0,
             timeouts: 0,
         };
         for q in resumed {
@@ -212,14 +217,31 @@ impl FleetClient {
     /// At the END of `episode`: `true` when it may count as processed now (real time, or the
     /// learner's round is already done); else the END waits ([`Self::on_ack`], [`Self::poll`]).
     pub fn end_episode(&mut self, episode: u32, now: Instant) -> bool {
-        if !self.lockstep || self.round_done >= i64::from(episode) {
+        if !self.lockstep || self.round_covers(episode) {
             return true;
         }
         self.waiting = Some((episode, now));
         false
     }
 
-    /// A FleetAck: drops the acknowledged queries; the waiting END when its round is done.
+    /// The learner's round covers `episode`, and its model is here.
+    fn round_covers(&self, episode: u32) -> bool {
+        self.round_done >= i64::from(episode) && self.newest >= self.ack_version
+    }
+
+    /// The waiting END, when it may go on now.
+    pub fn try_release(&mut self) -> Option<u32> {
+        match self.waiting {
+            Some((e, _)) if self.round_covers(e) => {
+                self.waiting = None;
+                Some(e)
+            }
+            _ => None,
+        }
+    }
+
+    /// A FleetAck: drops the acknowledged queries; the waiting END when its round is done and
+    /// the round's model has come.
     pub fn on_ack(&mut self, a: &FleetAck) -> Option<u32> {
         if a.robots.len() != a.acked_seq.len() {
             log::warn!(
@@ -235,13 +257,8 @@ impl FleetClient {
         let acked = self.acked;
         self.unacked.retain(|s, _| *s > acked);
         self.round_done = a.round_done;
-        match self.waiting {
-            Some((e, _)) if a.round_done >= i64::from(e) => {
-                self.waiting = None;
-                Some(e)
-            }
-            _ => None,
-        }
+        self.ack_version = a.model_version;
+        self.try_release()
     }
 
     /// A FleetModel: decoded and checked; `Ok(Some)` to swap in now (real time, or at the
@@ -251,6 +268,8 @@ impl FleetClient {
         if m.model_version <= self.newest {
             return Ok(None);
         }
+        // Refused or not, this version is done with: an END does not wait for it.
+        self.newest = m.model_version;
         if m.format != FleetModel::FORMAT_MODEL_V1 {
             return Err(FleetModelError::Format(m.format.clone()));
         }
@@ -267,7 +286,6 @@ impl FleetClient {
                 act: self.act_dim,
             });
         }
-        self.newest = m.model_version;
         let u = FleetUpdate {
             model,
             k: m.k,

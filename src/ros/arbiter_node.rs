@@ -893,6 +893,10 @@ impl ArbiterNode {
                 );
             }
         }
+        // An END waiting for this model (its round's ack came first) goes on.
+        if let Some(e) = self.fleet.as_mut().and_then(FleetClient::try_release) {
+            self.fleet_release(e, out);
+        }
     }
 
     fn fleet_swap(&mut self, u: crate::fleet::client::FleetUpdate, out: &mut dyn Outputs) {
