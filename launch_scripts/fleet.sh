@@ -367,12 +367,32 @@ if [[ "$TIMEOUT" -gt 0 ]]; then
     WATCHDOG=$!
 fi
 RC=0
-for p in "${SIM_PIDS[@]}"; do
-    while true; do
-        rc=0; wait "$p" || rc=$?
-        kill -0 "$p" 2>/dev/null || break
+# Until every sim has exited. A sim that printed its summary but has not exited 15 s later is
+# killed: seen once in 42 runs, rclpy's shutdown spinning in Fast DDS's destroy_participant
+# (DomainParticipant::set_listener) at 100% CPU, deaf to TERM; its CSV is complete by then.
+declare -A SUMMARY_AT=()
+left=${#SIM_PIDS[@]}
+while [[ $left -gt 0 ]]; do
+    left=0
+    for i in "${!SIM_PIDS[@]}"; do
+        p="${SIM_PIDS[$i]}"
+        [[ -n "$p" ]] || continue
+        if ! kill -0 "$p" 2>/dev/null; then
+            rc=0; wait "$p" 2>/dev/null || rc=$?
+            [[ $rc -eq 0 || -n "${SUMMARY_AT[$i]:-}" ]] || RC=$rc
+            SIM_PIDS[$i]=""
+            continue
+        fi
+        left=$((left + 1))
+        if [[ -z "${SUMMARY_AT[$i]:-}" ]] && grep -q '\[sim\] summary' "$OUT/robot_$i/sim.log" 2>/dev/null; then
+            SUMMARY_AT[$i]=$SECONDS
+        elif [[ -n "${SUMMARY_AT[$i]:-}" && $((SECONDS - SUMMARY_AT[$i])) -ge 15 ]]; then
+            echo "[fleet] robot_$i: its sim printed its summary 15 s ago and has not exited: killing it" >&2
+            kill -KILL "$p" 2>/dev/null || true
+        fi
     done
-    [[ $rc -eq 0 ]] || RC=$rc
+    # (The wait builtin, so that a Ctrl-C's trap runs at once; set -e must not end the loop.)
+    if [[ $left -gt 0 ]]; then sleep 0.5 & wait $! || true; fi
 done
 [[ -n "${WATCHDOG:-}" ]] && kill "$WATCHDOG" 2>/dev/null || true
 sleep 0.3  # the progress filters' last lines

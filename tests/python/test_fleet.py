@@ -155,6 +155,7 @@ def test_ctrl_c_stops_every_process_it_started(tmp_path: Path) -> None:
     left = still_running(out)
     assert not left, f"processes left: {left}\n{stdout}"
     assert "fleet: robots=2" in stdout, "the report of what finished still comes"
+    assert "[fleet] interrupted" in stdout and "exited early" not in stdout, stdout
 
 
 def write_robot(d: Path, episodes: list[dict[str, float]], arbiter_lines: list[str]) -> None:
