@@ -468,3 +468,36 @@ fn the_expert_sees_its_own_numbering_and_answers_go_back_in_the_robots() {
     a.on_request(r(1, 9), ms(t0, 303));
     assert!(a.on_answer(0, 3, 9, ms(t0, 304)).is_empty());
 }
+
+#[test]
+fn a_fast_robot_that_stops_asking_releases_within_a_few_of_its_steps() {
+    let t0 = Instant::now();
+    let mut a = Allocator::new(cfg(2, 1, Priority::Ucb, 100));
+    // Robot 0 steps every 2 ms, each step answered at once.
+    for k in 0..10 {
+        let t = ms(t0, 2 * u64::from(k));
+        match one(a.on_request(req(0, k, 0.5), t)) {
+            Action::Forward {
+                as_episode,
+                as_step,
+                ..
+            } => {
+                one(a.on_answer(0, as_episode, as_step, t));
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    // It stops (its episode ended, it retrains). Robot 1 waits a moment, not `release`.
+    assert!(matches!(
+        one(a.on_request(req(1, 0, 0.5), ms(t0, 19))),
+        Action::Defer { robot: 1, .. }
+    ));
+    let release = a.next_deadline().unwrap();
+    assert!(release <= ms(t0, 18 + 6), "{:?}", release - t0);
+    assert!(a.on_tick(release).is_empty());
+    assert_eq!(a.holders(), vec![None]);
+    assert!(matches!(
+        one(a.on_request(req(1, 1, 0.5), release)),
+        Action::Forward { robot: 1, .. }
+    ));
+}

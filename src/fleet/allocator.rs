@@ -13,10 +13,15 @@
 //!   meanwhile the holder's requests are forwarded and every other robot's is deferred;
 //! - after that, each request is a contest: the expert goes to the top [`Priority`] among the
 //!   robots asking (the holder's request and the other robots' latest deferred ones, those not
-//!   older than `release`); a waiting robot that wins gets the expert for its next request;
-//! - the holder releases the expert when it stops asking (no request for `release`), and an
+//!   that still ask); a waiting robot that wins gets the expert for its next request;
+//! - the holder releases the expert when it stops asking, and an
 //!   expert whose answer does not come within `answer_timeout` is freed (the robot's step is
 //!   deferred, reason `answer_timeout`).
+//!
+//! "Stops asking": no request for [`QUIET_PERIODS`] of the robot's own step periods (measured
+//! between its requests for consecutive steps), at most `release`; `release` while its period
+//! is unknown. A lockstep robot steps in milliseconds and pauses to retrain between episodes:
+//! a fixed wait would keep the expert idle for whole episodes of the others.
 //!
 //! The expert sees its own `(episode, step)` numbering ([`Action::Forward`]'s `as_episode`,
 //! `as_step`): a new episode whenever it starts serving another robot or another episode of
@@ -78,8 +83,8 @@ pub struct AllocatorConfig {
     pub seed: u64,
     /// An expert that has not answered a forwarded request by then is freed.
     pub answer_timeout: Duration,
-    /// A robot that has not asked for this long no longer asks: it releases its expert and
-    /// is out of the contests.
+    /// The longest a robot may go without asking and still count as asking (it holds its
+    /// expert and takes part in the contests); see [`QUIET_PERIODS`].
     pub release: Duration,
 }
 
@@ -174,6 +179,9 @@ pub struct FleetCounters {
     pub releases: u64,
 }
 
+/// A robot that has not asked for this many of its step periods has stopped asking.
+pub const QUIET_PERIODS: u32 = 3;
+
 /// The ranking key: compared lexicographically, higher first.
 type Key = [f64; 4];
 
@@ -222,6 +230,9 @@ pub struct Allocator {
     holds: Vec<Option<Hold>>,
     numbering: Vec<Numbering>,
     asks: Vec<Option<Ask>>,
+    /// Each robot's step period (a moving average of the time between its requests for
+    /// consecutive steps).
+    periods: Vec<Option<Duration>>,
     counters: Vec<RobotCounters>,
     fleet: FleetCounters,
 }
@@ -250,6 +261,7 @@ impl Allocator {
             holds: vec![None; cfg.experts],
             numbering: vec![Numbering::default(); cfg.experts],
             asks: vec![None; cfg.robots],
+            periods: vec![None; cfg.robots],
             counters: vec![RobotCounters::default(); cfg.robots],
             fleet: FleetCounters::default(),
             cfg,
@@ -288,6 +300,14 @@ impl Allocator {
         }
     }
 
+    /// How long `robot` may go without a request and still count as asking.
+    fn quiet(&self, robot: usize) -> Duration {
+        match self.periods.get(robot).copied().flatten() {
+            Some(p) => (p * QUIET_PERIODS).min(self.cfg.release),
+            None => self.cfg.release,
+        }
+    }
+
     fn held_by(&self, robot: usize) -> Option<usize> {
         self.holds
             .iter()
@@ -307,9 +327,8 @@ impl Allocator {
             .enumerate()
             .filter_map(|(r, a)| {
                 let a = a.as_ref()?;
-                (now.saturating_duration_since(a.at) < self.cfg.release
-                    && self.held_by(r).is_none())
-                .then_some((r, a.key))
+                (now.saturating_duration_since(a.at) < self.quiet(r) && self.held_by(r).is_none())
+                    .then_some((r, a.key))
             })
             .collect();
         w.sort_by(|a, b| cmp_key(&b.1, &a.1));
@@ -384,6 +403,13 @@ impl Allocator {
         }
         self.counters[r.robot].requests += 1;
         let key = self.key(&r);
+        if let Some(last) = self.asks[r.robot] {
+            if last.episode == r.episode && r.step == last.step.wrapping_add(1) {
+                let gap = now.saturating_duration_since(last.at);
+                let p = &mut self.periods[r.robot];
+                *p = Some(p.map_or(gap, |old| (old * 4 + gap) / 5));
+            }
+        }
         self.asks[r.robot] = Some(Ask {
             episode: r.episode,
             step: r.step,
@@ -500,7 +526,7 @@ impl Allocator {
                     let d = self.defer(h.robot, o.episode, o.step, DeferReason::AnswerTimeout);
                     out.push(d);
                 }
-                None if now.saturating_duration_since(h.active) >= self.cfg.release => {
+                None if now.saturating_duration_since(h.active) >= self.quiet(h.robot) => {
                     self.holds[j] = None;
                     self.fleet.releases += 1;
                 }
@@ -517,7 +543,7 @@ impl Allocator {
             .flatten()
             .map(|h| match h.outstanding {
                 Some(o) => o.sent + self.cfg.answer_timeout,
-                None => h.active + self.cfg.release,
+                None => h.active + self.quiet(h.robot),
             })
             .min()
     }

@@ -81,7 +81,7 @@ pub fn param_specs() -> Vec<ParamSpec> {
             "release_ms",
             P::Double(200.0),
             ms(Range::above(0.0, 3_600_000.0)),
-            "a robot that has not asked for this long releases its expert",
+            "a robot that has not asked for 3 of its step periods (at most this long; this long while its period is unknown) releases its expert",
         ),
     ]
 }

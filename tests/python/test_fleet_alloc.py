@@ -1,0 +1,172 @@
+"""Scarce experts through real DDS (issue 15): 2 Reacher sims, 2 arbiters (novice in_process,
+expert on demand), 1 expert and `bagger allocator` in one isolated namespace.
+
+Both robots' episodes finish; the expert answers only the requests the allocator granted (it
+is forwarded exactly those, and the robots get exactly its answers back); every step deferred
+(Decision reason expert_deferred) got the safe command (fallback zero: [0, 0]); the
+allocator's counters agree with the arbiters' Decisions and idle counts.
+
+Run: launch_scripts/isolated.sh .venv/bin/python -m pytest -q tests/python/test_fleet_alloc.py
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from bagger_msgs.msg import Command, Decision, ExpertRequest
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from loop_harness import BAGGER, Listener, arbiter_available, logs, spawn, start_arbiter, stop
+
+ROBOTS = ("robot_0", "robot_1")
+EPISODES = 5
+# Lockstep waits long enough that load cannot turn a slow answer into a fallback: each step
+# the gate gives the expert is answered or deferred.
+WAITS = ("novice_timeout_ms:=5000.0", "expert_timeout_ms:=5000.0")
+# A tight tau: the gate gives the expert every step, trained model or not, so the two robots
+# ask at the same time and one of them waits.
+TIGHT = ("tau:=0.001",)
+# The expert takes 10 ms of CPU per answer (a person or a planner is slower still): a robot
+# with the expert steps at most at 100 Hz, so the two runs overlap even when one sim starts
+# a second after the other (a lockstep Reacher episode otherwise takes ~0.1 s).
+EXPERT_COST_MS = 10
+
+
+def deep() -> QoSProfile:
+    return QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+
+class Tap:
+    """Counts the messages on one Command or ExpertRequest topic, as (episode, step)."""
+
+    def __init__(self, listener: Listener, kind, topic: str) -> None:
+        self.seen: list[tuple[int, int]] = []
+        self._lock = threading.Lock()
+        self._sub = listener.node.create_subscription(kind, topic, self._on, deep())
+
+    def _on(self, m) -> None:
+        with self._lock:
+            self.seen.append((int(m.episode), int(m.step)))
+
+    def get(self) -> list[tuple[int, int]]:
+        with self._lock:
+            return list(self.seen)
+
+
+def test_two_robots_share_one_expert(tmp_path: Path) -> None:
+    why = arbiter_available()
+    if why:
+        pytest.skip(why)
+    out = spawn([BAGGER, "allocator", "--help"], tmp_path / "help.log")
+    if out.wait(timeout=30) != 0:
+        pytest.skip("this build has no `bagger allocator`")
+    procs = []
+    listeners: list[Listener] = []
+    try:
+        robots = "[" + ",".join(f"'{r}'" for r in ROBOTS) + "]"
+        alloc = spawn([BAGGER, "allocator", "--ros-args", "-r", "__ns:=/fleet", "-p", f"robots:={robots}",
+                       "-p", "experts:=1", "-p", "priority:=ucb", "-p", "min_int_steps:=5", "-p", "seed:=0"],
+                      tmp_path / "allocator.log")
+        procs.append(alloc)
+        procs.append(spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "reacher", "--mode",
+                            "on-demand", "--cost-ms", str(EXPERT_COST_MS),
+                            "--ros-args", "-r", "__ns:=/fleet/expert_0"], tmp_path / "expert.log"))
+        fleet = Listener("/fleet")
+        listeners.append(fleet)
+        forwarded = Tap(fleet, ExpertRequest, "/fleet/expert_0/expert/request")
+        answers = Tap(fleet, Command, "/fleet/expert_0/expert/command")
+        for r in ROBOTS:
+            procs.append(start_arbiter(tmp_path, f"/{r}", params=("novice:=in_process", "expert_mode:=on_demand",
+                                                                   *WAITS, *TIGHT), name=f"arbiter_{r}"))
+        taps = {}
+        for r in ROBOTS:
+            lst = Listener(f"/{r}")
+            listeners.append(lst)
+            taps[r] = (lst, Tap(lst, Command, "expert/command"), Tap(lst, ExpertRequest, "expert/request"))
+        # Both arbiters up (status announced) before the sims start, so that the two robots run
+        # at the same time and compete for the expert.
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and not all(
+                " up: " in (tmp_path / f"arbiter_{r}.log").read_text(errors="replace") for r in ROBOTS):
+            time.sleep(0.1)
+        sims = [spawn([sys.executable, "-m", "sim_bridge", "sim", "--task", "reacher", "--episodes", str(EPISODES),
+                       "--seed", str(100 + 10 * i), "--subscribers", "2",
+                       "--wait-topics", "expert/command,expert/request,expert/deferred",
+                       "--csv", tmp_path / f"sim_{r}.csv", "--ros-args", "-r", f"__ns:=/{r}"],
+                      tmp_path / f"sim_{r}.log") for i, r in enumerate(ROBOTS)]
+        deadline = time.monotonic() + 300
+        for s in sims:
+            try:
+                rc = s.wait(timeout=max(1.0, deadline - time.monotonic()))
+            except Exception:
+                stop(s)
+                rc = None
+            assert rc == 0, logs(tmp_path)
+        time.sleep(1.0)  # the last messages to the listeners
+        assert stop(alloc) == 0, logs(tmp_path)
+        text = (tmp_path / "allocator.log").read_text()
+        counts = {m[1]: tuple(int(x) for x in m.groups()[1:])
+                  for m in re.finditer(r"robot (\S+) granted (\d+) deferred (\d+) answered (\d+)", text)}
+        assert set(counts) == set(ROBOTS), text[-2000:]
+
+        granted = sum(c[0] for c in counts.values())
+        answered = sum(c[2] for c in counts.values())
+        deferred_total = sum(c[1] for c in counts.values())
+        # The expert was sent the granted requests and answered only those. (The taps are
+        # Python readers of writers with a history of 10: under load they may miss a few of
+        # what the nodes got; the arbiters' Decisions below are exact.)
+        fwd, ans = forwarded.get(), answers.get()
+        assert len(fwd) <= granted, (len(fwd), counts)
+        assert set(ans) <= set(fwd), "the expert answered a request it was not forwarded"
+        assert len(ans) == len(set(ans)) <= answered <= granted, (len(ans), counts)
+        spans = {}
+        for r in ROBOTS:
+            with taps[r][0]._lock:
+                st = [d.header.stamp.sec + 1e-9 * d.header.stamp.nanosec for d in taps[r][0].decisions]
+            spans[r] = (min(st), max(st))
+        overlap = min(b for _, b in spans.values()) - max(a for a, _ in spans.values())
+        assert deferred_total > 0, ("one expert for two robots that both need it: some steps wait; "
+                                    f"the runs overlapped {overlap:.2f} s")
+
+        idle_logged = 0
+        for r in ROBOTS:
+            lst, relayed, asked = taps[r]
+            g, d, a = counts[r]
+            with lst._lock:
+                decisions = list(lst.decisions)
+                commands = dict(lst.command_data)
+            rows = (tmp_path / f"sim_{r}.csv").read_text().splitlines()
+            steps = sum(int(x.split(",")[rows[0].split(",").index("length")]) for x in rows[1:])
+            assert len(rows) - 1 == EPISODES and len(decisions) == steps, (r, len(decisions), steps)
+            # The robot got the expert's answers to its granted requests, nothing else.
+            assert len(relayed.get()) <= a <= g
+            assert len(asked.get()) <= g + d, (r, len(asked.get()), counts[r])
+            deferred = [x for x in decisions if x.reason == "expert_deferred"]
+            by_expert = [x for x in decisions if x.source == Decision.SOURCE_EXPERT]
+            # Each step the robot asked for was answered (the expert acted) or deferred.
+            assert len(deferred) == d, (r, len(deferred), counts[r])
+            assert len(by_expert) == a, (r, len(by_expert), counts[r])
+            assert len(deferred) + len(by_expert) == steps, "tau 0.001: every step needs the expert"
+            for x in deferred:
+                assert x.source == Decision.SOURCE_FALLBACK and not x.query
+                assert commands[(x.episode, x.step)] == [0.0, 0.0], (r, x.episode, x.step)
+            log = (tmp_path / f"arbiter_{r}.log").read_text()
+            idle = [int(m) for m in re.findall(r"  idle +(\d+)", log)]
+            assert len(idle) == EPISODES, log[-2000:]
+            assert sum(idle) == d
+            idle_logged += sum(idle)
+            print(f"[fleet-alloc] {r}: {steps} steps, granted {g}, deferred {d}, answered {a}, "
+                  f"expert acted {len(by_expert)}, idle per episode {idle}; taps: requests "
+                  f"{len(asked.get())}, answers relayed {len(relayed.get())}")
+        assert idle_logged == deferred_total
+        print(f"[fleet-alloc] expert: forwarded {len(fwd)} (tap) of {granted} granted, answers {len(ans)} (tap)")
+    finally:
+        for lst in listeners:
+            lst.close()
+        for p in procs:
+            stop(p)
