@@ -501,3 +501,87 @@ fn a_fast_robot_that_stops_asking_releases_within_a_few_of_its_steps() {
         Action::Forward { robot: 1, .. }
     ));
 }
+
+mod dds_free_parts {
+    //! The DDS wrapper's pure parts: its parameters, diagnostics and shutdown lines.
+    use super::*;
+    use bagger::fleet::allocator_dds::{
+        diagnostics, param_specs, summary_lines, AllocatorSettings,
+    };
+    use bagger::ros::args::ParamSource;
+    use bagger::ros::params::ParamSet;
+
+    fn load(overrides: &[(&str, &str)]) -> Result<AllocatorSettings, String> {
+        let sources: Vec<ParamSource> = overrides
+            .iter()
+            .map(|(n, v)| ParamSource::Override {
+                name: (*n).into(),
+                value: (*v).into(),
+            })
+            .collect();
+        let p = ParamSet::load(&param_specs(), &sources, "/fleet/bagger_allocator")
+            .map_err(|e| e.to_string())?;
+        AllocatorSettings::from_params(&p).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn parameters_of_the_contract() {
+        let s = load(&[
+            ("robots", "['robot_0','robot_1','robot_2']"),
+            ("experts", "2"),
+            ("priority", "cur"),
+            ("min_int_steps", "7"),
+            ("seed", "3"),
+            ("answer_timeout_ms", "250"),
+        ])
+        .unwrap();
+        assert_eq!(s.robots, ["robot_0", "robot_1", "robot_2"]);
+        let c = &s.config;
+        assert_eq!((c.robots, c.experts, c.min_int_steps, c.seed), (3, 2, 7, 3));
+        assert_eq!(c.priority, Priority::Cur);
+        assert_eq!(c.answer_timeout, Duration::from_millis(250));
+        assert_eq!(c.release, Duration::from_millis(200));
+        // Refused, each with the parameter named.
+        for (bad, name) in [
+            (vec![], "robots"),
+            (vec![("robots", "['robot_0','robot_0']")], "robots"),
+            (vec![("robots", "['/robot_0']")], "robots"),
+            (vec![("robots", "['r']"), ("experts", "0")], "experts"),
+            (vec![("robots", "['r']"), ("priority", "fifo")], "priority"),
+        ] {
+            let e = load(&bad).unwrap_err();
+            assert!(e.contains(name), "{bad:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn diagnostics_and_shutdown_lines_carry_the_counters() {
+        let t0 = Instant::now();
+        let names = vec!["robot_0".to_owned(), "robot_1".to_owned()];
+        let mut a = Allocator::new(cfg(2, 1, Priority::Ucb, 10));
+        a.on_request(req(0, 0, 0.5), t0);
+        a.on_answer(0, 0, 0, t0);
+        a.on_request(req(1, 0, 0.5), t0);
+        let lines = summary_lines(&names, &a);
+        assert_eq!(
+            lines,
+            [
+                "robot robot_0 granted 1 deferred 0 answered 1",
+                "robot robot_1 granted 0 deferred 1 answered 0"
+            ]
+        );
+        let d = diagnostics("/fleet/bagger_allocator", &names, &a);
+        assert_eq!(d.status.len(), 3);
+        assert_eq!(d.status[0].name, "/fleet/bagger_allocator: robot_0");
+        assert_eq!(d.status[0].message, "expert 0");
+        let get = |i: usize, k: &str| {
+            d.status[i]
+                .values
+                .iter()
+                .find(|kv| kv.key == k)
+                .map(|kv| kv.value.clone())
+        };
+        assert_eq!(get(1, "deferred").as_deref(), Some("1"));
+        assert_eq!(get(2, "holders").as_deref(), Some("robot_0"));
+    }
+}

@@ -235,6 +235,7 @@ impl ArbiterNode {
         let mut arb = Arbiter::new(settings.arbiter.clone(), gate);
         arb.set_expert_mode(settings.expert_mode);
         arb.set_deferred_action(settings.deferred_action);
+        // The robot's name in a fleet (ExpertRequest.robot), resolved here once.
         let robot = super::arbiter_params::robot_name(&settings.robot_name, &fqn);
         if let Some(m) = model {
             if m.obs_dim() != obs_dim || m.act_dim() != act_dim {

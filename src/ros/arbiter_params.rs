@@ -148,6 +148,9 @@ pub fn param_specs() -> Vec<ParamSpec> {
             one_of(&["stream", "on_demand"]),
             "stream: the expert answers every observation; on_demand: it is asked (expert/request) only where the gate needs it",
         ),
+        // MERGE NOTE: fleet-learner declares the same `robot_name` in src/fleet/client.rs
+        // (FleetConfig::robot_name, robot_name_of): keep theirs, drop this spec, the Settings
+        // field and arbiter_params::robot_name; ArbiterNode::new resolves the name once.
         s(
             "robot_name",
             P::String(String::new()),
