@@ -47,11 +47,12 @@ for p in "${SIMS[@]}"; do wait "$p" || echo "a sim exited with $?" >&2; done
 T1=$(date +%s.%N)
 cleanup
 PIDS=()
-"$PY" - "$OUT" "$ROBOTS" "$T0" "$T1" <<'PYEOF'
+"$PY" - "$OUT" "$ROBOTS" "$T0" "$T1" "$EPISODES" <<'PYEOF'
 import pathlib, re, sys
 from collections import defaultdict
 from mcap.reader import make_reader
 out, robots, t0, t1 = pathlib.Path(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+episodes = int(sys.argv[5])
 sizes, counts = defaultdict(int), defaultdict(int)
 stamps = []
 for f in sorted((out / "fleet_bag").glob("*.mcap")):
@@ -72,11 +73,12 @@ models = [int(b) for b in re.findall(r"\((\d+) bytes\)", log)]
 wall = max(stamps) - min(stamps)
 print(f"run: {t1 - t0:.1f} s wall for the sims, {wall:.1f} s of episodes (the learner's bag, first "
       f"query to last round); {len(models)} models, {sum(models)} bytes in all")
-print("| robot | queries | /fleet/queries B/s | /fleet/model B/s | together B/s |")
-print("|---|---|---|---|---|")
+# Lockstep runs as fast as the CPUs allow; at the Reacher's real rate (50 steps at 50 Hz: 1 s
+# an episode) a robot sends an episode's bytes each second.
+print("| robot | queries | /fleet/queries B/episode | /fleet/model B/episode | B/s in this run | B/s at 50 Hz (1 s episodes) |")
+print("|---|---|---|---|---|---|")
 for r in sorted(sizes):
-    q = sizes[r] / wall
-    mdl = sum(models) / wall
-    print(f"| {r} | {counts[r]} | {q:.0f} | {mdl:.0f} | {q + mdl:.0f} |")
+    qe, me = sizes[r] / episodes, sum(models) / episodes
+    print(f"| {r} | {counts[r]} | {qe:.0f} | {me:.0f} | {(sizes[r] + sum(models)) / wall:.0f} | {qe + me:.0f} |")
 PYEOF
 tail -n 3 "$OUT"/sim_0.log | sed 's/^/# sim_0: /'
