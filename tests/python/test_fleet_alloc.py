@@ -58,7 +58,8 @@ class Tap:
             return list(self.seen)
 
 
-def test_two_robots_share_one_expert(tmp_path: Path) -> None:
+@pytest.mark.parametrize("priority", ["ucb", "cur", "random"])
+def test_two_robots_share_one_expert(tmp_path: Path, priority: str) -> None:
     why = arbiter_available()
     if why:
         pytest.skip(why)
@@ -70,7 +71,7 @@ def test_two_robots_share_one_expert(tmp_path: Path) -> None:
     try:
         robots = "[" + ",".join(f"'{r}'" for r in ROBOTS) + "]"
         alloc = spawn([BAGGER, "allocator", "--ros-args", "-r", "__ns:=/fleet", "-p", f"robots:={robots}",
-                       "-p", "experts:=1", "-p", "priority:=ucb", "-p", "min_int_steps:=5", "-p", "seed:=0"],
+                       "-p", "experts:=1", "-p", f"priority:={priority}", "-p", "min_int_steps:=5", "-p", "seed:=0"],
                       tmp_path / "allocator.log")
         procs.append(alloc)
         procs.append(spawn([sys.executable, "-m", "sim_bridge", "expert", "--task", "reacher", "--mode",
@@ -160,11 +161,12 @@ def test_two_robots_share_one_expert(tmp_path: Path) -> None:
             assert len(idle) == EPISODES, log[-2000:]
             assert sum(idle) == d
             idle_logged += sum(idle)
-            print(f"[fleet-alloc] {r}: {steps} steps, granted {g}, deferred {d}, answered {a}, "
+            print(f"[fleet-alloc {priority}] {r}: {steps} steps, granted {g}, deferred {d}, answered {a}, "
                   f"expert acted {len(by_expert)}, idle per episode {idle}; taps: requests "
                   f"{len(asked.get())}, answers relayed {len(relayed.get())}")
         assert idle_logged == deferred_total
-        print(f"[fleet-alloc] expert: forwarded {len(fwd)} (tap) of {granted} granted, answers {len(ans)} (tap)")
+        print(f"[fleet-alloc {priority}] expert: forwarded {len(fwd)} (tap) of {granted} granted, "
+              f"answers {len(ans)} (tap)")
     finally:
         for lst in listeners:
             lst.close()
