@@ -249,3 +249,58 @@ fn a_broken_state_is_asked_for_as_a_constraint() {
     assert_eq!(out.decisions[0].reason, REASON_EXPERT_DEFERRED);
     assert_eq!(n.arbiter().counters().idle_steps, 1);
 }
+
+#[test]
+fn with_a_model_the_request_carries_the_gates_numbers() {
+    // tau tiny: the trained model's UCB is above it, the expert is asked every step.
+    let mut n = node(on_demand(&[("tau", "0.0001"), ("min_samples", "10")]));
+    let mut out = Captured::default();
+    let t0 = Instant::now();
+    let answer = |n: &mut ArbiterNode, out: &mut Captured, seen: &mut usize| {
+        while *seen < out.requests.len() {
+            let r = out.requests[*seen].clone();
+            *seen += 1;
+            n.on_expert(command(r.episode, r.step, expert_action(&r.data)), t0, out);
+        }
+    };
+    let mut seen = 0;
+    n.on_episode(event(EpisodeEvent::START, 0, 0), t0, &mut out);
+    for k in 0..20 {
+        n.on_observation(obs(0, k), t0, &mut out);
+        answer(&mut n, &mut out, &mut seen);
+    }
+    n.on_episode(event(EpisodeEvent::END, 0, 20), t0, &mut out);
+    while let Some(job) = out.jobs.pop() {
+        n.on_trained(job.run(), &mut out);
+    }
+    let version = n.arbiter().model_version();
+    assert!(version > 0, "trained");
+    n.on_episode(event(EpisodeEvent::START, 1, 0), t0, &mut out);
+    let before = out.decisions.len();
+    for k in 0..5 {
+        let m = n.arbiter().model().unwrap().clone();
+        n.on_novice(
+            Command {
+                model_version: version,
+                ..command(1, k, m.novice.act(&common::state(1, k)))
+            },
+            t0,
+            &mut out,
+        );
+        n.on_observation(obs(1, k), t0, &mut out);
+        answer(&mut n, &mut out, &mut seen);
+    }
+    let asked: Vec<_> = out.requests.iter().filter(|r| r.episode == 1).collect();
+    assert_eq!(asked.len(), 5);
+    for (r, d) in asked.iter().zip(&out.decisions[before..]) {
+        assert_eq!((r.step, d.reason.as_str()), (d.step, "ucb_above_tau"));
+        assert!(r.ucb.is_finite() && r.sigma.is_finite() && r.sigma >= 0.0);
+        assert_eq!(r.ucb, d.ucb);
+        assert_eq!(r.sigma, d.sigma);
+        assert_eq!(r.tau, 0.0001);
+        assert!(r.ucb - r.tau > 0.0, "the margin the allocator ranks by");
+        // BAgger estimates no risk; the state is fine.
+        assert!(r.risk.is_nan() && !r.constraint);
+        assert_eq!(r.robot, "robot_2");
+    }
+}
