@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 from bagger_msgs.msg import Command, ExpertRequest, Observation
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from .experts import Expert
@@ -51,21 +52,37 @@ class ExpertNode:
         self.compute_s = 0.0
         self.sensitivity = 0.0
         self._episode: int | None = None
-        self._answered_steps: set[tuple[int, int]] = set()
+        self._answered_steps: set[tuple[str, str, int, int]] = set()
         self._rng = np.random.default_rng(0)
         self._lock = threading.Lock()
-        self.pub = node.create_publisher(Command, "expert/command", QOS_COMMAND)
+        # Matches logged both ways (see _on_matched): fleet.sh starts a robot once its arbiter is
+        # matched on the expert's side too.
+        self.pub = node.create_publisher(Command, "expert/command", QOS_COMMAND,
+                                         event_callbacks=PublisherEventCallbacks(matched=self._on_pub_matched))
         if mode == "stream":
             self.sub = node.create_subscription(Observation, "observation", self._on_obs, QOS_OBSERVATION)
         else:
+            # The publishers this reader matched, logged: a launcher can tell that the arbiter's
+            # requests reach it (DDS matches each side on its own: an arbiter that has matched
+            # the expert may still be unknown to the expert; seen across fleet.sh's bridge).
             self.sub = node.create_subscription(ExpertRequest, "expert/request", self._on_request,
-                                                QOS_COMMAND)
+                                                QOS_COMMAND,
+                                                event_callbacks=SubscriptionEventCallbacks(matched=self._on_matched))
+
+    def _on_matched(self, status) -> None:  # rmw_matched_status_t
+        log.info("expert/request: %d publisher(s) matched", status.current_count)
+
+    def _on_pub_matched(self, status) -> None:  # rmw_matched_status_t
+        log.info("expert/command: %d subscription(s) matched", status.current_count)
 
     def _on_obs(self, msg: Observation) -> None:
         self._answer(msg.episode, msg.step, msg.data, msg.header.frame_id)
 
     def _on_request(self, msg: ExpertRequest) -> None:
-        key = (int(msg.episode), int(msg.step))
+        # One expert may serve a fleet (bagger allocator forwards every robot's requests): the
+        # robots' steps are told apart by ExpertRequest.robot (bagger_msgs with issue 15's
+        # fields) or else the header's frame (fleet.sh gives each arbiter its own frame_id).
+        key = (str(getattr(msg, "robot", "")), msg.header.frame_id, int(msg.episode), int(msg.step))
         with self._lock:
             if key in self._answered_steps:
                 self.duplicates += 1

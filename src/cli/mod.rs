@@ -1,7 +1,9 @@
 //! The subcommands of the `bagger` binary, one module each, and the helpers they share
 //! (topic options, learner settings, progress display, one-line errors).
+pub mod allocator;
 pub mod arbiter;
 pub mod export;
+pub mod learner;
 pub mod novice;
 pub mod recover;
 pub mod replay;

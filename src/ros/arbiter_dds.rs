@@ -24,8 +24,8 @@ use super::{init_logging, open_node, publisher, qos, subscription, RosError, Spi
 use crate::arbiter::ExpertMode;
 use crate::core::model::Model;
 use crate::msgs::{
-    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertRequest, Handover,
-    Observation, PolicyUpdate,
+    ArbiterStatus, Command, Decision, DiagnosticArray, EpisodeEvent, ExpertDeferral, ExpertRequest,
+    Handover, Observation, PolicyUpdate,
 };
 use crate::record::{resume, QUERIES_TOPIC};
 
@@ -65,6 +65,8 @@ struct Pubs {
     handover: Publisher<Handover>,
     /// io standard: the command goes out here instead (Float64MultiArray / Twist).
     std_command: Option<StdPublisher>,
+    /// learner fleet: `/fleet/queries`, `/fleet/progress`.
+    fleet: Option<crate::fleet::arbiter_dds::FleetPubs>,
 }
 
 impl DdsOutputs {
@@ -132,6 +134,16 @@ impl Outputs for DdsOutputs {
             log::error!("publishing the handover: {e:?}");
         }
     }
+    fn fleet_query(&mut self, q: crate::msgs::FleetQuery) {
+        if let Some(f) = &self.pubs.fleet {
+            f.query(q);
+        }
+    }
+    fn fleet_progress(&mut self, p: crate::msgs::FleetProgress) {
+        if let Some(f) = &self.pubs.fleet {
+            f.progress(p);
+        }
+    }
     fn train(&mut self, job: TrainJob) {
         let tx = self.trained.clone();
         tokio::task::spawn_blocking(move || {
@@ -156,8 +168,12 @@ struct DdsSide {
     novice: Subscription<Command>,
     expert: Subscription<Command>,
     episode: Subscription<EpisodeEvent>,
+    /// `expert/deferred`: the fleet's allocator had no expert free (issue 15).
+    deferred: Subscription<ExpertDeferral>,
     /// io standard: its subscriptions and services.
     std: Option<StdSide>,
+    /// learner fleet: `/fleet/ack`, `/fleet/model`.
+    fleet: Option<crate::fleet::arbiter_dds::FleetSubs>,
 }
 
 /// The resolved names of the node's topics.
@@ -177,6 +193,7 @@ impl DdsSide {
         options: NodeOptions,
         standard: Option<(&StandardConfig, &str)>,
         pinned: bool,
+        fleet: bool,
     ) -> Result<(DdsSide, Pubs, TopicNames), RosError> {
         let (ctx, mut node) = open_node(id, options)?;
         let n = &mut node;
@@ -207,6 +224,13 @@ impl DdsSide {
             remaps,
             "episode",
             qos::pinned_input(qos::EPISODE_DEPTH, pinned),
+        )?;
+        let (_, deferred) = subscription::<ExpertDeferral>(
+            n,
+            id,
+            remaps,
+            "expert/deferred",
+            qos::reliable(qos::COMMAND_DEPTH),
         )?;
         let (cmd_topic, command) =
             publisher::<Command>(n, id, remaps, "command", qos::reliable(qos::COMMAND_DEPTH))?;
@@ -244,6 +268,11 @@ impl DdsSide {
             }
             None => (None, None),
         };
+        let (fleet_pubs, fleet_subs) = match fleet {
+            true => crate::fleet::arbiter_dds::open(&mut node, id, remaps)
+                .map(|(p, s)| (Some(p), Some(s)))?,
+            false => (None, None),
+        };
         let spinner = Spinner::start(&mut node)?;
         let side = DdsSide {
             ctx,
@@ -253,7 +282,9 @@ impl DdsSide {
             novice,
             expert,
             episode,
+            deferred,
             std,
+            fleet: fleet_subs,
         };
         let pubs = Pubs {
             command,
@@ -264,6 +295,7 @@ impl DdsSide {
             expert_request,
             handover,
             std_command,
+            fleet: fleet_pubs,
         };
         let names = TopicNames {
             obs: obs_topic,
@@ -286,9 +318,11 @@ impl DdsSide {
             novice,
             expert,
             episode,
+            deferred,
             std,
+            fleet,
         } = self;
-        drop((pubs, obs, novice, expert, episode, std));
+        drop((pubs, obs, novice, expert, episode, deferred, std, fleet));
         spinner.stop(node).await;
         drop(ctx);
     }
@@ -310,7 +344,6 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     init_logging(ros.log_level.as_deref());
     // The arbiter receives no PolicyUpdate: every sample it reads fits the lower limit (a
     // Command or Observation at the decoders' 65 536 elements is 512 KiB).
-    super::limit_message_sizes(super::MAX_SAMPLE_BYTES);
     let id = NodeIdentity::new(&ros, NODE_NAME);
     let fqn = id.fully_qualified_name();
     let specs = param_specs();
@@ -327,6 +360,13 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
     if !pins.is_empty() && settings.novice_in_process {
         pins.deny("novice/command");
     }
+    // learner fleet: the FleetModel is as large as a PolicyUpdate.
+    let fleet = settings.fleet.enabled;
+    super::limit_message_sizes(if fleet {
+        super::MAX_POLICY_SAMPLE_BYTES
+    } else {
+        super::MAX_SAMPLE_BYTES
+    });
     // Everything read from disk before DDS starts: a bad file costs no participant.
     let resume = opts.resume.as_deref().map(resume).transpose()?;
     let model = match &opts.model {
@@ -375,6 +415,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         node_options(&current),
         std_args,
         !pins.is_empty(),
+        fleet,
     )?;
     let std_names = dds.std.as_ref().map(|s| s.names.clone());
     let queries_topic = id.resolve(QUERIES_TOPIC, &remaps)?;
@@ -479,6 +520,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                 node_options(&current),
                 std_args,
                 !pins.is_empty(),
+                fleet,
             )?;
             let old = std::mem::replace(&mut dds, new);
             let old_pubs = out.replace(pubs);
@@ -521,6 +563,8 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         tokio::pin!(novice_stream);
         let expert_stream = dds.expert.async_stream();
         tokio::pin!(expert_stream);
+        let deferred_stream = dds.deferred.async_stream();
+        tokio::pin!(deferred_stream);
         let episode_stream = dds.episode.async_stream();
         tokio::pin!(episode_stream);
         let mut diag_tick = tokio::time::interval(Duration::from_secs(1));
@@ -536,6 +580,8 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
             .map(|f| f.config().control_period);
         let mut control = tokio::time::interval(timer_period.unwrap_or(Duration::from_secs(3600)));
         control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut fleet_ack = dds.fleet.as_ref().map(|f| Box::pin(f.ack.async_stream()));
+        let mut fleet_model = dds.fleet.as_ref().map(|f| Box::pin(f.model.async_stream()));
 
         loop {
             let deadline = arb.next_deadline();
@@ -578,6 +624,10 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                     Ok((c, i)) => pinned(&mut pins, Held::Expert(c), &i, front.as_mut(), &mut arb, &mut out),
                     Err(e) => arb.on_malformed("expert command", &e),
                 },
+                Some(r) = deferred_stream.next() => match r {
+                    Ok((d, _)) => arb.on_expert_deferred(d, Instant::now(), &mut out),
+                    Err(e) => arb.on_malformed("expert deferral", &e),
+                },
                 Some(r) = novice_stream.next() => match r {
                     Ok((c, i)) => pinned(&mut pins, Held::Novice(c), &i, front.as_mut(), &mut arb, &mut out),
                     Err(e) => arb.on_malformed("novice command", &e),
@@ -591,6 +641,14 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
                     None => arb.on_deadline(Instant::now(), &mut out),
                 },
                 Some(t) = train_rx.recv() => arb.on_trained(t, &mut out),
+                Some(r) = crate::fleet::arbiter_dds::next_of(&mut fleet_ack) => match r {
+                    Ok((a, _)) => arb.on_fleet_ack(a, &mut out),
+                    Err(e) => arb.on_malformed("fleet ack", &e),
+                },
+                Some(r) = crate::fleet::arbiter_dds::next_of(&mut fleet_model) => match r {
+                    Ok((m, _)) => arb.on_fleet_model(m, &mut out),
+                    Err(e) => arb.on_malformed("fleet model", &e),
+                },
                 Some((name, v)) = param_rx.recv() => arb.on_parameter(&name, &v),
                 _ = diag_tick.tick() => {
                     arb.on_tick(Instant::now(), &mut out);
