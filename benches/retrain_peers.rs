@@ -8,18 +8,27 @@
 //! resident size, and how far the retrain's peak rises above that (sizes run in increasing
 //! order, so the process's high-water mark after each retrain is that size's peak).
 //!
+//! Each line also carries an FNV-1a hash of the model file (`Model::to_bytes`) and whether
+//! every rep gave the same bytes (a retrain is a pure function of D, config and seed).
+//!
+//! Phases (`PHASES=1`, after the timed retrains, at sizes up to 100k): the same steps as
+//! `Learner::train` called one by one through the public API, each timed once: the novice's
+//! fit, its errors on D, psi's fit with its calibration, psi's fit without (the difference is
+//! the calibration), as `phase_*_s` fields.
+//!
 //! Environment: `RETRAIN_DIR` (default `target/retrain-peers`), `RETRAIN_SIZES` (default
-//! `1000,5000,25000`), `REPS` (default 3; 1 above 100k samples). One JSON object per line.
+//! `1000,5000,25000`), `REPS` (default 3; 1 above 100k samples), `PHASES`. One JSON object
+//! per line.
 
 #[path = "peers/reacher_task.rs"]
 mod reacher_task;
 
 use std::time::Instant;
 
-use bagger::core::learner::{Learner, LearnerConfig};
+use bagger::core::learner::{errors_of, Learner, LearnerConfig};
 use bagger::core::nn::TrainConfig;
-use bagger::core::policy::PolicyConfig;
-use bagger::core::predictor::{McDropoutConfig, PredictorConfig};
+use bagger::core::policy::{ActionBounds, NovicePolicy, PolicyConfig};
+use bagger::core::predictor::{Calibration, McDropoutConfig, Predictor, PredictorConfig};
 use bagger::core::Dataset;
 
 fn fixed_epochs(epochs: usize) -> TrainConfig {
@@ -48,6 +57,54 @@ fn learner(epochs: usize) -> Learner {
         },
         predictor: Some(PredictorConfig::McDropout(mc)),
         ..LearnerConfig::default()
+    })
+}
+
+/// The retrain's steps one by one (see the module docs): `phase_*_s` JSON fields.
+fn phases(l: &Learner, d: &Dataset) -> Result<String, Box<dyn std::error::Error>> {
+    let cfg = l.config();
+    let x = d.states_matrix();
+    let y = d.actions_matrix();
+    let inf = vec![f64::INFINITY; y.nrows()];
+    let bounds = ActionBounds::new(inf.iter().map(|v| -v).collect(), inf)?;
+    let t = Instant::now();
+    let (novice, _) = NovicePolicy::fit_matrices(&x, &y, &cfg.novice, bounds, 1)?;
+    let novice_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let errors = errors_of(&novice, &x, &y);
+    let errors_s = t.elapsed().as_secs_f64();
+    let Some(PredictorConfig::McDropout(mc)) = &cfg.predictor else {
+        return Err("the bench's psi is MC dropout".into());
+    };
+    let t = Instant::now();
+    std::hint::black_box(Predictor::fit(
+        &PredictorConfig::McDropout(mc.clone()),
+        &x,
+        &errors,
+        2,
+    )?);
+    let psi_s = t.elapsed().as_secs_f64();
+    let uncal = McDropoutConfig {
+        calibration: Calibration::None,
+        ..mc.clone()
+    };
+    let t = Instant::now();
+    std::hint::black_box(Predictor::fit(
+        &PredictorConfig::McDropout(uncal),
+        &x,
+        &errors,
+        2,
+    )?);
+    let psi_uncal_s = t.elapsed().as_secs_f64();
+    Ok(format!(
+        ", \"phase_novice_s\": {novice_s:e}, \"phase_errors_s\": {errors_s:e}, \"phase_psi_s\": {psi_s:e}, \"phase_psi_uncalibrated_s\": {psi_uncal_s:e}"
+    ))
+}
+
+/// FNV-1a of the model file's bytes (same seed, same data: the same file, every rep).
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
     })
 }
 
@@ -104,19 +161,28 @@ fn main() -> std::io::Result<()> {
         let (rss_d, _) = mem_mib();
         let r = if n > 100_000 { 1 } else { reps.max(1) };
         let mut times = Vec::new();
+        let mut hashes = Vec::new();
         for _ in 0..r {
             let t0 = Instant::now();
             let out = l.train(&d, 1, 1).map_err(std::io::Error::other)?;
             times.push(t0.elapsed().as_secs_f64());
-            std::hint::black_box(out);
+            let bytes = out.0.to_bytes().map_err(std::io::Error::other)?;
+            hashes.push(fnv1a(&bytes));
         }
+        let same = hashes.windows(2).all(|w| w[0] == w[1]);
         let (_, hwm) = mem_mib();
         times.sort_by(|a, b| a.total_cmp(b));
+        let phase = if std::env::var_os("PHASES").is_some() && n <= 100_000 {
+            phases(&l, &d).map_err(|e| std::io::Error::other(e.to_string()))?
+        } else {
+            String::new()
+        };
         println!(
-            "{{\"bench\": \"retrain/{n}\", \"impl\": \"bagger\", \"seconds\": {:e}, \"reps\": {r}, \"dataset_mib\": {:.1}, \"retrain_peak_over_d_mib\": {:.1}, \"rss_peak_mib\": {hwm:.1}}}",
+            "{{\"bench\": \"retrain/{n}\", \"impl\": \"bagger\", \"seconds\": {:e}, \"reps\": {r}, \"dataset_mib\": {:.1}, \"retrain_peak_over_d_mib\": {:.1}, \"rss_peak_mib\": {hwm:.1}, \"model_fnv1a\": \"{:016x}\", \"same_model_bytes_every_rep\": {same}{phase}}}",
             times[times.len() / 2],
             rss_d - rss0,
-            hwm - rss_d
+            hwm - rss_d,
+            hashes[0]
         );
     }
     Ok(())

@@ -66,9 +66,37 @@ impl Adam {
 }
 
 /// `p -= lr * mhat / (sqrt(vhat) + eps)` after updating the moments `m`, `v` with `g`;
-/// `c1`, `c2` are the bias corrections.
-fn update(p: &mut [f64], g: &[f64], m: &mut [f64], v: &mut [f64], (lr, c1, c2): (f64, f64, f64)) {
-    for i in 0..p.len() {
+/// `c1`, `c2` are the bias corrections. On AVX2 the same operations run four lanes wide
+/// (IEEE division and square root are exactly rounded: the same bits).
+fn update(p: &mut [f64], g: &[f64], m: &mut [f64], v: &mut [f64], c: (f64, f64, f64)) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            unsafe { update_avx2(p, g, m, v, c) };
+            return;
+        }
+    }
+    update_body(p, g, m, v, c);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn update_avx2(p: &mut [f64], g: &[f64], m: &mut [f64], v: &mut [f64], c: (f64, f64, f64)) {
+    update_body(p, g, m, v, c);
+}
+
+#[inline(always)]
+fn update_body(
+    p: &mut [f64],
+    g: &[f64],
+    m: &mut [f64],
+    v: &mut [f64],
+    (lr, c1, c2): (f64, f64, f64),
+) {
+    let n = p.len();
+    let (g, m, v) = (&g[..n], &mut m[..n], &mut v[..n]);
+    for i in 0..n {
         m[i] = BETA1 * m[i] + (1.0 - BETA1) * g[i];
         v[i] = BETA2 * v[i] + (1.0 - BETA2) * g[i] * g[i];
         let mhat = m[i] / c1;

@@ -2,6 +2,7 @@
 //!
 //! - [`rng`]: seeded randomness; [`rng::step_key`] keys every per-step random draw.
 //! - [`dataset`]: the aggregated data set D (append-only).
+//! - [`dense`]: the small dense products the MLP trains with (fixed summation order).
 //! - [`nn`]: the MLP (ReLU, dropout, L2, minibatch training with early stopping).
 //! - [`standardize`]: per-feature standardisation, stored with the models.
 //! - [`adam`]: the Adam optimiser the networks train with.
@@ -20,6 +21,7 @@
 pub mod adam;
 pub mod calibrate;
 pub mod dataset;
+pub mod dense;
 pub mod gate;
 pub mod kmode;
 pub mod learner;

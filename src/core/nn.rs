@@ -10,10 +10,11 @@
 //! Layout: a batch is a matrix with one sample per column (`features x batch`), weights are
 //! `out x in`. Training is single-threaded and seeded, so it is bit-for-bit reproducible.
 
-use nalgebra::{DMatrix, DVector, Dyn, MatrixView};
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::adam::Adam;
+use super::dense;
 use super::rng::{self, CoreRng};
 pub use super::standardize::Standardizer;
 
@@ -190,17 +191,6 @@ pub struct Grads {
     pub biases: Vec<DVector<f64>>,
 }
 
-/// A transposed view of a column-major matrix (no copy).
-pub(crate) fn tview(a: &DMatrix<f64>) -> MatrixView<'_, f64, Dyn, Dyn, Dyn, Dyn> {
-    MatrixView::from_slice_with_strides_generic(
-        a.as_slice(),
-        Dyn(a.ncols()),
-        Dyn(a.nrows()),
-        Dyn(a.nrows()),
-        Dyn(1),
-    )
-}
-
 /// A multilayer perceptron with its standardisation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mlp {
@@ -221,12 +211,17 @@ struct Workspace {
     /// Dropout masks (0 or 1/(1-p)) of the hidden layers.
     mask: Vec<DMatrix<f64>>,
     delta: Vec<DMatrix<f64>>,
+    /// Scratch of the backward pass: a layer's weights transposed (`in x out`), for
+    /// [`dense::gemm`].
+    wt: Vec<f64>,
 }
 
 impl Workspace {
     fn new(widths: &[usize], batch: usize) -> Self {
         let l = widths.len() - 1;
+        let wmax = (0..l).map(|i| widths[i] * widths[i + 1]).max().unwrap_or(0);
         Workspace {
+            wt: vec![0.0; wmax],
             batch,
             a: (0..l).map(|i| DMatrix::zeros(widths[i], batch)).collect(),
             z: (0..l)
@@ -406,14 +401,15 @@ impl Mlp {
                 let mut s = 0.0;
                 match grad {
                     Some(g) => {
-                        for ((gi, o), t) in g.iter_mut().zip(out.iter()).zip(y.iter()) {
+                        let (g, out, y) = (g.as_mut_slice(), out.as_slice(), y.as_slice());
+                        for ((gi, o), t) in g.iter_mut().zip(out).zip(y) {
                             let d = o - t;
                             s += d * d;
                             *gi = 2.0 * d / denom;
                         }
                     }
                     None => {
-                        for (o, t) in out.iter().zip(y.iter()) {
+                        for (o, t) in out.as_slice().iter().zip(y.as_slice()) {
                             s += (o - t) * (o - t);
                         }
                     }
@@ -447,23 +443,33 @@ impl Mlp {
     /// Forward pass with the given dropout masks into `ws` (standardised input `xs`).
     fn forward_ws(&self, xs: &DMatrix<f64>, ws: &mut Workspace, use_masks: bool) {
         let last = self.weights.len() - 1;
-        ws.a[0].copy_from(xs);
+        ws.a[0].as_mut_slice().copy_from_slice(xs.as_slice());
         for l in 0..=last {
             let (a_in, rest) = ws.a.split_at_mut(l + 1);
             let z = &mut ws.z[l];
-            z.gemm(1.0, &self.weights[l], &a_in[l], 0.0);
-            for mut c in z.column_iter_mut() {
-                c += &self.biases[l];
-            }
+            let w = &self.weights[l];
+            let n = z.ncols();
+            dense::gemm(
+                w.nrows(),
+                w.ncols(),
+                n,
+                w.as_slice(),
+                a_in[l].as_slice(),
+                Some(self.biases[l].as_slice()),
+                z.as_mut_slice(),
+            );
             if l < last {
-                let a_next = &mut rest[0];
+                // slices, not nalgebra's iterators: those are generic over strides and
+                // were a third of a retrain's time in these loops (perf, |D| = 25k)
+                let a_next = rest[0].as_mut_slice();
+                let z = z.as_slice();
                 if use_masks {
-                    let m = &ws.mask[l];
-                    for ((an, zv), mv) in a_next.iter_mut().zip(z.iter()).zip(m.iter()) {
+                    let m = ws.mask[l].as_slice();
+                    for ((an, zv), mv) in a_next.iter_mut().zip(z).zip(m) {
                         *an = zv.max(0.0) * mv;
                     }
                 } else {
-                    for (an, zv) in a_next.iter_mut().zip(z.iter()) {
+                    for (an, zv) in a_next.iter_mut().zip(z) {
                         *an = zv.max(0.0);
                     }
                 }
@@ -475,30 +481,57 @@ impl Mlp {
     fn backward_ws(&self, ws: &mut Workspace, use_masks: bool, l2: f64, g: &mut Grads) {
         let last = self.weights.len() - 1;
         for l in (0..=last).rev() {
-            g.weights[l].gemm(1.0, &ws.delta[l], &tview(&ws.a[l]), 0.0);
+            let (wout, win) = self.weights[l].shape();
+            let b = ws.delta[l].ncols();
+            // dW = delta a^T: (out x batch) (batch x in), a^T read in place
+            dense::gemm_at(
+                wout,
+                b,
+                win,
+                ws.delta[l].as_slice(),
+                ws.a[l].as_slice(),
+                None,
+                g.weights[l].as_mut_slice(),
+            );
             if l2 > 0.0 {
-                g.weights[l].zip_apply(&self.weights[l], |gw, w| *gw += 2.0 * l2 * w);
+                let gw = g.weights[l].as_mut_slice();
+                for (gv, w) in gw.iter_mut().zip(self.weights[l].as_slice()) {
+                    *gv += 2.0 * l2 * w;
+                }
             }
-            let gb = &mut g.biases[l];
+            let gb = g.biases[l].as_mut_slice();
             gb.fill(0.0);
-            for c in ws.delta[l].column_iter() {
-                *gb += c;
+            for c in ws.delta[l].as_slice().chunks_exact(wout) {
+                for (s, d) in gb.iter_mut().zip(c) {
+                    *s += d;
+                }
             }
             if l > 0 {
+                // delta_prev = W^T delta: (in x out) (out x batch)
+                dense::transpose(wout, win, self.weights[l].as_slice(), &mut ws.wt);
                 let (lo, hi) = ws.delta.split_at_mut(l);
                 let dprev = &mut lo[l - 1];
-                dprev.gemm_tr(1.0, &self.weights[l], &hi[0], 0.0);
-                let z = &ws.z[l - 1];
+                dense::gemm(
+                    win,
+                    wout,
+                    b,
+                    &ws.wt,
+                    hi[0].as_slice(),
+                    None,
+                    dprev.as_mut_slice(),
+                );
+                let z = ws.z[l - 1].as_slice();
+                let dprev = dprev.as_mut_slice();
                 if use_masks {
-                    let m = &ws.mask[l - 1];
-                    for ((d, zv), mv) in dprev.iter_mut().zip(z.iter()).zip(m.iter()) {
+                    let m = ws.mask[l - 1].as_slice();
+                    for ((d, zv), mv) in dprev.iter_mut().zip(z).zip(m) {
                         *d = if *zv > 0.0 { *d * mv } else { 0.0 };
                     }
                 } else {
-                    for (d, zv) in dprev.iter_mut().zip(z.iter()) {
-                        if *zv <= 0.0 {
-                            *d = 0.0;
-                        }
+                    // a select, not a branch: the ReLU's sign is a coin flip per entry, and
+                    // the mispredicted branch was a fifth of a retrain (perf, |D| = 25k)
+                    for (d, zv) in dprev.iter_mut().zip(z) {
+                        *d = if *zv > 0.0 { *d } else { 0.0 };
                     }
                 }
             }
@@ -699,9 +732,12 @@ impl Mlp {
         r: &mut CoreRng,
     ) -> Result<f64, NnError> {
         let b = t.batches.get(chunk.len());
+        let (dx, dy) = (xs.nrows(), ys.nrows());
+        let (bx, by) = (b.x.as_mut_slice(), b.y.as_mut_slice());
+        let (sx, sy) = (xs.as_slice(), ys.as_slice());
         for (j, &i) in chunk.iter().enumerate() {
-            b.x.set_column(j, &xs.column(i));
-            b.y.set_column(j, &ys.column(i));
+            bx[j * dx..(j + 1) * dx].copy_from_slice(&sx[i * dx..(i + 1) * dx]);
+            by[j * dy..(j + 1) * dy].copy_from_slice(&sy[i * dy..(i + 1) * dy]);
         }
         let use_masks = t.dropout.is_some();
         if let Some(d) = &t.dropout {
@@ -763,23 +799,20 @@ impl Dropout {
 
     /// Fills every mask with 0 or `1 / keep`, two entries from each 64 random bits.
     fn draw(&self, masks: &mut [DMatrix<f64>], r: &mut CoreRng) {
-        let kept = |bits: u64| {
-            if bits < self.threshold {
-                1.0 / self.keep
-            } else {
-                0.0
-            }
-        };
+        // branch-free: `1 / keep` or +0.0 by masking its bits (the same values as a select)
+        let scale = (1.0 / self.keep).to_bits();
+        let thr = self.threshold;
+        let kept =
+            move |bits: u64| f64::from_bits(scale & 0u64.wrapping_sub(u64::from(bits < thr)));
         for m in masks.iter_mut() {
-            let s = m.as_mut_slice();
-            let mut k = 0;
-            while k < s.len() {
+            let mut pairs = m.as_mut_slice().chunks_exact_mut(2);
+            for p in &mut pairs {
                 let bits = rng::bits(r);
-                s[k] = kept(bits & 0xFFFF_FFFF);
-                if k + 1 < s.len() {
-                    s[k + 1] = kept(bits >> 32);
-                }
-                k += 2;
+                p[0] = kept(bits & 0xFFFF_FFFF);
+                p[1] = kept(bits >> 32);
+            }
+            if let [last] = pairs.into_remainder() {
+                *last = kept(rng::bits(r) & 0xFFFF_FFFF);
             }
         }
     }
@@ -1108,6 +1141,41 @@ mod tests {
         for (a, b) in one.iter().zip(pred.column(3).iter()) {
             assert!((a - b).abs() < 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
         }
+    }
+
+    /// The dense products' portable and vector builds train the same network, bit for bit
+    /// (dropout, L2, a short last batch, a validation split): a retrain does not depend on
+    /// the CPU it ran on.
+    #[test]
+    fn portable_and_vector_training_give_the_same_network() {
+        let (x, y) = toy(333, 21);
+        let cfg = TrainConfig {
+            epochs: 6,
+            batch_size: 64,
+            l2: 0.01,
+            min_steps: 0,
+            ..Default::default()
+        };
+        let train = || {
+            let mut net = Mlp::new(MlpSpec::new(3, &[16, 9], 2, 0.2), Loss::Mse, 5).unwrap();
+            let rep = net.fit(&x, &y, &cfg, 8).unwrap();
+            (net, rep)
+        };
+        let (a, ra) = train();
+        let (b, rb) = dense::with_portable(train);
+        let (c, rc) = train();
+        assert_eq!(ra, rb);
+        assert_eq!(ra, rc);
+        for (wa, (wb, wc)) in a.weights.iter().zip(b.weights.iter().zip(&c.weights)) {
+            let bits = |w: &DMatrix<f64>| w.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(wa), bits(wb));
+            assert_eq!(bits(wa), bits(wc));
+        }
+        assert_eq!(a, b);
+        assert_eq!(a, c);
+        // and training moved the weights (the comparison is not of two untrained nets)
+        let fresh = Mlp::new(MlpSpec::new(3, &[16, 9], 2, 0.2), Loss::Mse, 5).unwrap();
+        assert_ne!(a.weights, fresh.weights);
     }
 
     #[test]
