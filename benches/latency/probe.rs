@@ -344,10 +344,12 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
     let base = Instant::now();
     // The sender: its own thread, sleeping to each tick (no busy wait: the machine has 2
     // cores); the latency counts from the actual publication, not the tick.
-    let sender = std::thread::spawn(move || -> anyhow::Result<Vec<u64>> {
+    let sender = std::thread::spawn(move || -> anyhow::Result<(Vec<u64>, Vec<u64>)> {
         let mut sent = vec![0u64; steps];
+        // when the expert's command of each step was handed over (after the observation's)
+        let mut sent_exp = vec![0u64; steps];
         let start = Instant::now() + Duration::from_millis(10);
-        for (k, slot) in sent.iter_mut().enumerate() {
+        for (k, (slot, slot_exp)) in sent.iter_mut().zip(sent_exp.iter_mut()).enumerate() {
             let tick = start + period.mul_f64(k as f64);
             let now = Instant::now();
             if tick > now {
@@ -360,14 +362,17 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
             *slot = base.elapsed().as_nanos() as u64;
             publish(&obs_pub, o)?;
             publish(&exp_pub, c)?;
+            *slot_exp = base.elapsed().as_nanos() as u64;
         }
-        Ok(sent)
+        Ok((sent, sent_exp))
     });
 
     let mut arb_rx = vec![0u64; steps];
     let mut relay_rx = vec![0u64; steps];
     let mut py_rx = vec![0u64; steps];
     let mut last_diag: Option<DiagnosticArray> = None;
+    // when each /diagnostics arrived (the arbiter publishes it once a second)
+    let mut diag_rx: Vec<u64> = Vec::new();
     {
         let arb = arb_sub.async_stream();
         tokio::pin!(arb);
@@ -400,6 +405,7 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
                 Some(Ok((c, _))) = rel.next() => mark(&mut relay_rx, &c),
                 Some(Ok((c, _))) = py.next() => mark(&mut py_rx, &c),
                 Some(Ok((d, _))) = diag.next() => {
+                    diag_rx.push(base.elapsed().as_nanos() as u64);
                     if Instant::now() >= diag_after {
                         fresh_diag = true;
                     }
@@ -409,7 +415,7 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
             }
         }
     }
-    let sent = sender
+    let (sent, sent_exp) = sender
         .join()
         .map_err(|_| anyhow::anyhow!("the sender thread panicked"))??;
     let achieved = steps as f64
@@ -483,6 +489,64 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
             near[0],
             percentile(&near, 0.5)
         );
+    }
+    // Each step missed by one path only, with timestamps (ms since the run's base): when it
+    // was sent, how long the expert's command took to hand over after the observation, both
+    // paths' latencies, the steps around it, and the nearest /diagnostics arrival.
+    let ms = |ns: u64| ns as f64 / 1e6;
+    let fmt = |x: &Option<f64>| x.map_or("lost".to_owned(), |v| format!("{v:.3}"));
+    // Where each step missed by the arbiter only comes from: a stall the relay shared (the
+    // relay slower than half a period on that step or within two steps of it; at 500 Hz
+    // 10-30 % of the relay's steps are "late", > 0.4 ms, so that is no sign), the probe's own sender
+    // (the expert's command handed over > late_ms after the observation: the arbiter waits
+    // for it, the relay does not), or neither (the arbiter's process on its own).
+    let late_at = |k: usize| relay_lat[k].is_none_or(|v| v > 0.5 * period_ms);
+    let (mut shared, mut probe_late, mut own) = (0, 0, 0);
+    for k in
+        (0..steps).filter(|&k| missed(&arb_lat[k], period_ms) && !missed(&relay_lat[k], period_ms))
+    {
+        if (k.saturating_sub(2)..(k + 3).min(steps)).any(late_at) {
+            shared += 1;
+        } else if ms(sent_exp[k].saturating_sub(sent[k])) > late_ms {
+            probe_late += 1;
+        } else {
+            own += 1;
+        }
+    }
+    println!(
+        "missed by the arbiter only, by cause: shared stall (relay > half a period within 2 steps) {shared}, probe's expert command late {probe_late}, the arbiter alone {own}"
+    );
+    for (who, mine, other) in [
+        ("arbiter", &arb_lat, &relay_lat),
+        ("relay", &relay_lat, &arb_lat),
+    ] {
+        let ks: Vec<usize> = (0..steps)
+            .filter(|&k| missed(&mine[k], period_ms) && !missed(&other[k], period_ms))
+            .collect();
+        for &k in ks.iter().take(40) {
+            let t = sent[k];
+            let near_diag = diag_rx
+                .iter()
+                .map(|&d| d as f64 / 1e6 - ms(t))
+                .min_by(|a, b| a.abs().total_cmp(&b.abs()))
+                .unwrap_or(f64::NAN);
+            let around = |lat: &[Option<f64>]| {
+                (k.saturating_sub(2)..(k + 3).min(steps))
+                    .map(|j| fmt(&lat[j]))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            };
+            println!(
+                "missed by the {who} only: step {k} sent at {:.3} ms (expert's command {:.3} ms after the observation); arbiter {} ms, relay {} ms; steps k-2..k+2 arbiter [{}] relay [{}]; nearest /diagnostics {:+.1} ms",
+                ms(t),
+                ms(sent_exp[k].saturating_sub(t)),
+                fmt(&arb_lat[k]),
+                fmt(&relay_lat[k]),
+                around(&arb_lat),
+                around(&relay_lat),
+                near_diag
+            );
+        }
     }
     match last_diag
         .as_ref()
