@@ -17,8 +17,11 @@
 #                      priority 20 (`chrt -f 20`), as a real-time deployment would run them: on a
 #                      loaded machine it measures the nodes rather than the other processes
 #   BAGGER_BIN, PROBE_BIN  the binaries (default: target/release/...; built when missing)
+#   WAIT_FRACTION=0.9  the waits for the novice and the expert, and the step deadline, as a
+#                      fraction of the period
 #
-# The waits for the novice and the expert, and the step deadline, are 0.9 of the period.
+# The waits for the novice and the expert, and the step deadline, are WAIT_FRACTION (default
+# 0.9) of the period.
 # Ends with one line:
 # summary: rate_hz=R relay_p50_ms=.. relay_p99_ms=.. arbiter_p50_ms=.. arbiter_p99_ms=.. p99_diff_ms=.. relay_late=N arbiter_late=N
 # (`*_late`: steps later than min(0.2 period, 5 ms), too late or lost).
@@ -41,7 +44,7 @@ PROBE="${PROBE_BIN:-$ROOT/target/release/examples/latency_probe}"
 PY="$ROOT/.venv/bin/python"
 export HOME="${HOME:-/tmp}" ROS_LOG_DIR="${ROS_LOG_DIR:-/tmp/bagger-bench-ros-log}"
 LOGS="$(mktemp -d)"
-WAIT_MS="$(python3 -c "print(round(900.0 / $RATE, 4))")"
+WAIT_MS="$(python3 -c "print(round(1000.0 * ${WAIT_FRACTION:-0.9} / $RATE, 4))")"
 case "$LAYOUT" in
     topic | in_process) ;;
     *) echo "run.sh: LAYOUT=$LAYOUT: topic | in_process" >&2; exit 2 ;;
