@@ -503,11 +503,23 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         let mut control = tokio::time::interval(timer_period.unwrap_or(Duration::from_secs(3600)));
         control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
 
+        // The step deadline on a finer timer than tokio's 1 ms wheel (src/ros/deadline_timer.rs);
+        // tokio's sleep stays beside it.
+        let fine = super::deadline_timer::DeadlineTimer::start();
         loop {
             let deadline = arb.next_deadline();
+            if let Some(t) = &fine {
+                t.set(deadline);
+            }
             let sleep = async {
                 match deadline {
-                    Some(d) => tokio::time::sleep_until(tokio::time::Instant::from_std(d)).await,
+                    Some(d) => {
+                        let coarse = tokio::time::sleep_until(tokio::time::Instant::from_std(d));
+                        match &fine {
+                            Some(t) => tokio::select! { _ = coarse => {}, _ = t.fired() => {} },
+                            None => coarse.await,
+                        }
+                    }
                     None => std::future::pending().await,
                 }
             };

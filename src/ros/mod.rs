@@ -11,6 +11,7 @@ pub mod arbiter_dds;
 pub mod arbiter_node;
 pub mod arbiter_params;
 pub mod args;
+pub mod deadline_timer;
 pub mod diagnostics;
 pub mod in_process_novice;
 pub mod novice_node;
