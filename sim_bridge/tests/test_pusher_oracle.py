@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim_bridge.experts.pusher_oracle import oracle_model, travel
+from sim_bridge.experts.pusher_oracle import knuckle_offset, oracle_model, travel
 from sim_bridge.tasks import Pusher
 
 
@@ -35,3 +35,15 @@ def test_past_the_top_face_the_contact_pushes_nothing() -> None:
     model = oracle_model()
     assert travel(model, np.array([0.01, 0.0, 0.0]), 0.0, -0.26, 1.0)[-1] < 0.005
     assert travel(model, np.array([0.01, 0.0, 0.0]), 0.0, -0.275, 1.0)[-1] > 0.03
+
+
+def test_a_knuckle_pushes_with_two_contacts_along_one_normal() -> None:
+    # The bar's and the prong's capsules end in one sphere at the knuckle: pressed 5 cm in, two
+    # contacts of one depth and one normal push the object about twice as hard as one capsule
+    # (measured: 0.372 m in 5 s; the inner corner, two contacts at right angles, 0.269 m).
+    model = oracle_model()
+    one = travel(model, np.array([0.02, 0.0, 0.0]), 0.0, -0.275, 5.0)[-1]
+    corner = travel(model, np.array([0.02, 0.08, 0.0]), np.pi / 4, -0.275, 5.0)[-1]
+    knuckle = travel(model, knuckle_offset(0.02), 0.3, -0.275, 5.0)[-1]
+    assert 1.3 < knuckle / corner < 1.5, (corner, knuckle)
+    assert 1.7 < knuckle / one < 2.1, (one, knuckle)

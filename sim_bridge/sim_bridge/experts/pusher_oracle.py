@@ -1,12 +1,15 @@
-"""An upper bound on what any Pusher-v5 controller can do: the wrist's fork as a kinematic body.
+"""Upper bounds on what a Pusher-v5 controller can do: the wrist's fork as a kinematic body.
 
 The fork's three capsules (the only arm geoms that touch the object in pusher_v5.xml) are put on
 a mocap body, which MuJoCo moves exactly where it is told (infinite mass, no torque limit, no
 joint limits, no tracking error), with pusher_v5.xml's object, table, defaults and options
 unchanged. The fork is held at a fixed offset from the object's centre from the first physics
 step on: the object is pushed as hard as that contact arrangement can push it, for the whole
-episode. The object's travel in the episode's 5 s (or what is left of them after an approach)
-bounds any controller's; against the seeds' starting distances it bounds the success rate.
+episode. Arrangements: one capsule, an inner corner of the fork's U (two contacts at right
+angles), a knuckle (the bar's end, where the bar's and a prong's end spheres coincide: two
+contacts of one depth and one normal, whose forces add up). The object's travel in the
+episode's 5 s (or what is left of them after an approach) bounds any controller's that uses
+that arrangement; against the seeds' starting distances it bounds the success rate.
 
     python -m sim_bridge.experts.pusher_oracle [--first-seed 1000] [--seeds 100]
 """
@@ -65,6 +68,13 @@ def travel(model: mujoco.MjModel, offset: np.ndarray, yaw: float, z: float, seco
     return out
 
 
+def knuckle_offset(rho: float) -> np.ndarray:
+    """The object's centre in the fork's frame with the +y knuckle (the bar's end, where the
+    +y prong starts: both capsules end in the same sphere there) `rho` from the object's axis
+    behind it, along the knuckle's outward bisector (-1, 1)/sqrt(2): overlap 0.07 - rho."""
+    return np.array([-rho, 0.1 * np.sqrt(2) + rho, 0.0]) / np.sqrt(2)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--first-seed", type=int, default=1000)
@@ -88,10 +98,14 @@ def main(argv: list[str] | None = None) -> int:
         ("one capsule (bar), z -0.275", -0.275, [0.02, 0.012, 0.005]),
         ("corner (bar + prong), z -0.26", -0.26, [0.03, 0.02]),
         ("corner (bar + prong), z -0.275", -0.275, [0.02, 0.012, 0.005]),
+        ("knuckle (bar's end), z -0.275", -0.275, [0.02, 0.012, 0.005]),
+        ("knuckle (bar's end), z -0.26", -0.26, [0.02, 0.012]),
     ):
         for s in cases:
             if name.startswith("corner"):
                 off, yaw = np.array([s, 0.1 - s, 0.0]), np.pi / 4
+            elif name.startswith("knuckle"):
+                off, yaw = knuckle_offset(s), 0.3
             else:
                 off, yaw = np.array([s, 0.0, 0.0]), 0.0
             tr = travel(model, off, yaw, z, episode)
