@@ -1,5 +1,5 @@
 """The Pusher expert (experts/pusher_jacobian.py) on held-out seeds: safe, torque-capped, and it
-moves the object to the goal in most seeds. Its success rate (66 of 100 on seeds 1000-1099)
+moves the object to the goal in most seeds. Its success rate (65 of 100 on seeds 1000-1099)
 is below issue 13's 90% target, near which the object's contact physics put an upper bound
 (docs/RESULTS.md, "Pusher"); these tests pin what it does do."""
 
