@@ -17,10 +17,17 @@ enclaves:
   /bagger_arbiter:
     publish: [command, decision, queries, arbiter/status, novice/policy, expert/request,
               arbiter/handover, /diagnostics,
-              /forward_effort_controller/commands]   # io standard (config/ros2_control_example.yaml)
+              /forward_effort_controller/commands,   # io standard (config/ros2_control_example.yaml)
+              /fleet/queries, /fleet/progress]       # learner:=fleet (issue 15)
     subscribe: [observation, episode, novice/command, expert/command,
-                /joint_states, novice/commands, expert/commands, episode_return]   # io standard
+                /joint_states, novice/commands, expert/commands, episode_return,   # io standard
+                expert/deferred,                     # the fleet's allocator (issue 15)
+                /fleet/ack, /fleet/model]            # learner:=fleet
     serve: ["/bagger_arbiter/*"]
+  /bagger_learner:
+    # The fleet's learner (issue 15): the queries of every robot in, one model out.
+    publish: [/fleet/model, /fleet/ack, /diagnostics]
+    subscribe: [/fleet/queries, /fleet/progress]
   /bagger_novice:
     publish: [novice/command]
     subscribe: [observation, novice/policy]

@@ -89,6 +89,13 @@ def test_two_robots_share_one_expert(tmp_path: Path, priority: str) -> None:
             lst = Listener(f"/{r}")
             listeners.append(lst)
             taps[r] = (lst, Tap(lst, Command, "expert/command"), Tap(lst, ExpertRequest, "expert/request"))
+        # The taps on the expert's topics see their writers (allocator, expert) before the sims
+        # start, so that they miss as little as possible (the check below tolerates a late match).
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (
+                fleet.node.count_publishers("/fleet/expert_0/expert/request") > 0
+                and fleet.node.count_publishers("/fleet/expert_0/expert/command") > 0):
+            time.sleep(0.1)
         # Both arbiters up (status announced) before the sims start, so that the two robots run
         # at the same time and compete for the expert.
         deadline = time.monotonic() + 90
@@ -123,7 +130,12 @@ def test_two_robots_share_one_expert(tmp_path: Path, priority: str) -> None:
         # what the nodes got; the arbiters' Decisions below are exact.)
         fwd, ans = forwarded.get(), answers.get()
         assert len(fwd) <= granted, (len(fwd), counts)
-        assert set(ans) <= set(fwd), "the expert answered a request it was not forwarded"
+        # Each tap may have matched its writer late (it is not one of the peers the sims wait
+        # for): compare from the first forwarded request the tap saw on (keys are the expert's
+        # own numbering, increasing in time; the tap is reliable with a deep history after that).
+        assert fwd, "the forwarded-request tap saw nothing"
+        start = min(fwd)
+        assert {a for a in ans if a >= start} <= set(fwd), "the expert answered a request it was not forwarded"
         assert len(ans) == len(set(ans)) <= answered <= granted, (len(ans), counts)
         spans = {}
         for r in ROBOTS:
