@@ -102,6 +102,14 @@ def test_two_robots_share_one_expert(tmp_path: Path, priority: str) -> None:
         while time.monotonic() < deadline and not all(
                 " up: " in (tmp_path / f"arbiter_{r}.log").read_text(errors="replace") for r in ROBOTS):
             time.sleep(0.1)
+        # Each robot's listener sees the arbiter's decision and command writers (and the
+        # arbiter its observation reader: the sim waits for 2 subscribers) before its sim starts:
+        # the checks below count every Decision.
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not all(
+                taps[r][0].node.count_publishers(f"/{r}/decision") > 0
+                and taps[r][0].node.count_publishers(f"/{r}/command") > 0 for r in ROBOTS):
+            time.sleep(0.1)
         sims = [spawn([sys.executable, "-m", "sim_bridge", "sim", "--task", "reacher", "--episodes", str(EPISODES),
                        "--seed", str(100 + 10 * i), "--subscribers", "2",
                        "--wait-topics", "expert/command,expert/request,expert/deferred",
