@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 import subprocess
 import threading
 import time
@@ -70,6 +71,18 @@ class ExpertTap:
             self.novice.append([float(x) for x in m.data])
 
 
+def wait_matched(log: Path, topic: str, n: int, timeout_s: float = 30.0) -> None:
+    """Waits until the expert's log says its `topic` endpoint matched at least `n` peers."""
+    pat = re.compile(re.escape(topic) + r": (\d+) (?:subscription|publisher)\(s\) matched")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        text = log.read_text(errors="replace") if log.exists() else ""
+        if any(int(m) >= n for m in pat.findall(text)):
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{log}: {topic} did not match {n} peers in {timeout_s:.0f} s")
+
+
 def run_loop(tmp: Path, ns: str, mode: str, *, arbiter_args: tuple = (), params: tuple = (),
              expert_args: tuple = (), sim_args: tuple = ()) -> tuple[list[Decision], ExpertTap, Listener,
                                                                      list[dict], list]:
@@ -80,6 +93,10 @@ def run_loop(tmp: Path, ns: str, mode: str, *, arbiter_args: tuple = (), params:
     listener = Listener(ns)
     tap = ExpertTap(listener)
     try:
+        # The tap counts every expert action: the expert's writer must have matched it (and the
+        # arbiter) before the first step. The expert logs its matches ("expert/command: N
+        # subscription(s) matched"); a tap the writer never matched saw nothing on a CI run.
+        wait_matched(tmp / "expert.log", "expert/command", 2)
         rc, csv_path = run_sim(tmp, ns, EPISODES, *(ON_DEMAND_SIM if on_demand else ()), *sim_args)
         assert rc == 0, logs(tmp)
         time.sleep(1.0)  # the last messages to the listener

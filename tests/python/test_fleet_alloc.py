@@ -58,6 +58,11 @@ class Tap:
             return list(self.seen)
 
 
+class DiscoveryMiss(Exception):
+    """A test listener that no writer of the run ever matched (RustDDS / Fast DDS one-sided
+    discovery, see ros_harness.start_nodes): it saw nothing at all, so the run says nothing."""
+
+
 @pytest.mark.parametrize("priority", ["ucb", "cur", "random"])
 def test_two_robots_share_one_expert(tmp_path: Path, priority: str) -> None:
     why = arbiter_available()
@@ -66,6 +71,18 @@ def test_two_robots_share_one_expert(tmp_path: Path, priority: str) -> None:
     out = spawn([BAGGER, "allocator", "--help"], tmp_path / "help.log")
     if out.wait(timeout=30) != 0:
         pytest.skip("this build has no `bagger allocator`")
+    for attempt in (1, 2):
+        try:
+            run_case(tmp_path / f"attempt{attempt}", priority)
+            return
+        except DiscoveryMiss as e:
+            if attempt == 2:
+                raise AssertionError(f"twice a listener saw nothing: {e}") from e
+            print(f"[test_fleet_alloc] LAST RESORT: {e}; running the case again", file=sys.stderr)
+
+
+def run_case(tmp_path: Path, priority: str) -> None:
+    tmp_path.mkdir(parents=True, exist_ok=True)
     procs = []
     listeners: list[Listener] = []
     try:
@@ -149,6 +166,8 @@ def test_two_robots_share_one_expert(tmp_path: Path, priority: str) -> None:
         for r in ROBOTS:
             with taps[r][0]._lock:
                 st = [d.header.stamp.sec + 1e-9 * d.header.stamp.nanosec for d in taps[r][0].decisions]
+            if not st:
+                raise DiscoveryMiss(f"{r}'s listener saw no Decision")
             spans[r] = (min(st), max(st))
         overlap = min(b for _, b in spans.values()) - max(a for a, _ in spans.values())
         assert deferred_total > 0, ("one expert for two robots that both need it: some steps wait; "
