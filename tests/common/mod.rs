@@ -130,3 +130,41 @@ pub fn event(kind: u8, e: u32, length: u32) -> EpisodeEvent {
         length,
     }
 }
+
+/// Runs `tests/python/<file>` with pytest inside an isolated network namespace
+/// (tests/python/run_isolated.sh) against the `bagger` binary cargo just built, and asserts
+/// that it passed. `imports` are the Python modules it needs: without the project's venv
+/// holding them the test fails, unless `BAGGER_SKIP_ROS_E2E=1` (then it says SKIPPED), so a
+/// missing setup is never mistaken for a pass.
+pub fn run_python_test(file: &str, imports: &str, bagger_bin: &str) {
+    use std::process::Command as Process;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let python = root.join(".venv/bin/python");
+    let home = std::env::var("HOME").unwrap_or_else(|_| "/tmp".into());
+    let has_msgs = python.exists()
+        && Process::new(&python)
+            .args(["-c", &format!("import {imports}")])
+            .env("HOME", &home)
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+    if !has_msgs {
+        let msg = format!("no .venv with {imports} (run launch_scripts/setup.sh)");
+        if std::env::var("BAGGER_SKIP_ROS_E2E").as_deref() == Ok("1") {
+            eprintln!("SKIPPED: {msg}");
+            return;
+        }
+        panic!("{msg}; set BAGGER_SKIP_ROS_E2E=1 to skip");
+    }
+    let status = Process::new(root.join("tests/python/run_isolated.sh"))
+        .arg(&python)
+        .args(["-m", "pytest", "-x", "-q", "-p", "no:cacheprovider"])
+        .arg(root.join("tests/python").join(file))
+        .env("BAGGER_BIN", bagger_bin)
+        .env("PYTHONPATH", root.join("sim_bridge"))
+        .env("HOME", &home)
+        .current_dir(root)
+        .status()
+        .expect("running pytest in a network namespace");
+    assert!(status.success(), "tests/python/{file} failed");
+}
