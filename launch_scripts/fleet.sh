@@ -397,6 +397,13 @@ done
 [[ -n "${WATCHDOG:-}" ]] && kill "$WATCHDOG" 2>/dev/null || true
 sleep 0.3  # the progress filters' last lines
 net_stats "$(awk -v a="$T_START" -v b="$(date +%s.%N)" 'BEGIN { printf "%.2f", b - a }')" >"$OUT/net.csv"
+# A Ctrl-C reaches the sims too (one process group): one that says so was interrupted, even where
+# bash did not run the trap above (seen 1 in 3 runs of test_fleet's Ctrl-C test: bash skips a
+# SIGINT trap when the foreground child it was waiting for exits normally, "wait and cooperative
+# exit"; which child it was is not pinned down).
+if [[ $INTERRUPTED -eq 0 ]] && grep -qs '\[sim\] stopped by SIGINT' "$OUT"/robot_*/sim.log; then
+    INTERRUPTED=1
+fi
 [[ $INTERRUPTED -eq 1 ]] && { echo "[fleet] interrupted: stopping the nodes" >&2; RC=130; }
 for i in "${!PIDS[@]}"; do
     [[ " ${REPLACED[*]} " == *" ${PIDS[$i]} "* ]] && continue
@@ -410,5 +417,5 @@ stop_all
 INDEP_ARG=()
 [[ $INDEPENDENT -eq 1 ]] && INDEP_ARG=(--independent)
 "$PY" -m sim_bridge.fleet_report "$OUT" --robots "$ROBOTS" --experts "$EXPERTS" --episodes "$EPISODES" \
-    "${INDEP_ARG[@]}" | tee "$OUT/summary.txt" || RC=${RC:-1}
+    "${INDEP_ARG[@]}" | tee "$OUT/summary.txt" || { [[ $RC -ne 0 ]] || RC=1; }  # a robot that did not finish
 exit "$RC"
