@@ -19,10 +19,10 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from bagger_msgs.msg import Command, Decision, Observation
+from bagger_msgs.msg import ArbiterStatus, Command, Decision, Observation
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from conftest import ROOT
 from sim_bridge.ros_common import QOS_COMMAND, QOS_DECISION, QOS_OBSERVATION
@@ -69,6 +69,13 @@ class Listener:
         self.sub_obs = self.node.create_subscription(Observation, "observation", self._on_obs,
                                                      deep(QOS_OBSERVATION))
         self.obs_pub = self.node.create_publisher(Observation, "observation", QOS_OBSERVATION)
+        # The arbiter's latched status: receiving it shows that the arbiter's participant matched
+        # this participant's readers (see heard_listener).
+        self.status: ArbiterStatus | None = None
+        self.sub_status = self.node.create_subscription(
+            ArbiterStatus, "arbiter/status", self._on_status,
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST))
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         threading.Thread(target=self.executor.spin, daemon=True).start()
@@ -93,6 +100,14 @@ class Listener:
     def _on_dec(self, m: Decision) -> None:
         with self._lock:
             self.decisions.append(m)
+
+    def _on_status(self, m: ArbiterStatus) -> None:
+        with self._lock:
+            self.status = m
+
+    def heard_arbiter(self) -> bool:
+        with self._lock:
+            return self.status is not None
 
     def _on_obs(self, m: Observation) -> None:
         now = time.monotonic()
@@ -121,6 +136,29 @@ class Listener:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self.ctx.try_shutdown()
+
+
+def heard_listener(ns: str, timeout_s: float = 20.0, attempts: int = 3) -> Listener | None:
+    """A Listener in `ns` whose readers the (running, announced) arbiter has matched: it got the
+    arbiter's latched arbiter/status. Else None after `attempts` participants.
+
+    Why: the listener's graph listing the arbiter's writers (count_publishers) says only that
+    this participant (Fast DDS) knows them; a RustDDS writer sends to a reader only once it has
+    that reader's SEDP announcement, and under load it sometimes never gets one participant's
+    (ros_harness.start_nodes: one whole SEDP stream, for good). Such a listener sees nothing
+    (CI, test_fleet_alloc: "robot_0's listener saw no Decision", twice in a row). Waiting longer
+    does not help; a new participant does. Each retry says so on stderr (LAST RESORT)."""
+    for attempt in range(1, attempts + 1):
+        lst = Listener(ns)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not lst.heard_arbiter():
+            time.sleep(0.05)
+        if lst.heard_arbiter():
+            return lst
+        lst.close()
+        print(f"[loop_harness] LAST RESORT: listener {attempt} in {ns} got no arbiter/status from the "
+              f"arbiter within {timeout_s:.0f} s; a new participant", file=sys.stderr)
+    return None
 
 
 def expert_matched(arbiter_log: Path, timeout_s: float = 30.0) -> bool:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import re
 import sys
+from collections import Counter
 import threading
 import time
 from pathlib import Path
@@ -21,7 +22,7 @@ import pytest
 from bagger_msgs.msg import Command, Decision, ExpertRequest
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from loop_harness import BAGGER, Listener, arbiter_available, logs, spawn, start_arbiter, stop
+from loop_harness import BAGGER, Listener, arbiter_available, heard_listener, logs, spawn, start_arbiter, stop
 
 ROBOTS = ("robot_0", "robot_1")
 EPISODES = 5
@@ -101,11 +102,6 @@ def run_case(tmp_path: Path, priority: str) -> None:
         for r in ROBOTS:
             procs.append(start_arbiter(tmp_path, f"/{r}", params=("novice:=in_process", "expert_mode:=on_demand",
                                                                    *WAITS, *TIGHT), name=f"arbiter_{r}"))
-        taps = {}
-        for r in ROBOTS:
-            lst = Listener(f"/{r}")
-            listeners.append(lst)
-            taps[r] = (lst, Tap(lst, Command, "expert/command"), Tap(lst, ExpertRequest, "expert/request"))
         # The taps on the expert's topics see their writers (allocator, expert) before the sims
         # start, so that they miss as little as possible (the check below tolerates a late match).
         deadline = time.monotonic() + 30
@@ -119,7 +115,15 @@ def run_case(tmp_path: Path, priority: str) -> None:
         while time.monotonic() < deadline and not all(
                 " up: " in (tmp_path / f"arbiter_{r}.log").read_text(errors="replace") for r in ROBOTS):
             time.sleep(0.1)
-        # Each robot's listener sees the arbiter's decision and command writers (and the
+        taps = {}
+        for r in ROBOTS:
+            heard = heard_listener(f"/{r}")
+            if heard is None:
+                raise DiscoveryMiss(f"no listener in /{r} got the arbiter's status")
+            listeners.append(heard)
+            taps[r] = (heard, Tap(heard, Command, "expert/command"), Tap(heard, ExpertRequest, "expert/request"))
+        # Each robot's listener is one whose readers the arbiter matched (it got the latched
+        # status; a new participant if not), and sees the arbiter's decision and command writers (and the
         # arbiter its observation reader: the sim waits for 2 subscribers) before its sim starts:
         # the checks below count every Decision.
         deadline = time.monotonic() + 30
@@ -191,7 +195,14 @@ def run_case(tmp_path: Path, priority: str) -> None:
             # Each step the robot asked for was answered (the expert acted) or deferred.
             assert len(deferred) == d, (r, len(deferred), counts[r])
             assert len(by_expert) == a, (r, len(by_expert), counts[r])
-            assert len(deferred) + len(by_expert) == steps, "tau 0.001: every step needs the expert"
+            # tau 0.001: the gate gives the expert every step, except where psi's bound itself is
+            # below 0.001 (possible once it is trained: psi's mean is a regression output), where
+            # the novice acts without a request; nothing else (no fallback other than deferral).
+            by_novice = [x for x in decisions if x.source == Decision.SOURCE_NOVICE and x.reason == "ucb_within_tau"]
+            others = Counter((x.source, x.reason) for x in decisions
+                             if x.reason != "expert_deferred" and x.source != Decision.SOURCE_EXPERT)
+            assert len(deferred) + len(by_expert) + len(by_novice) == steps, f"{r}: {others}"
+            assert len(by_novice) <= steps // 20, f"tau 0.001 and the novice acted on {len(by_novice)} of {steps}"
             for x in deferred:
                 assert x.source == Decision.SOURCE_FALLBACK and not x.query
                 assert commands[(x.episode, x.step)] == [0.0, 0.0], (r, x.episode, x.step)
