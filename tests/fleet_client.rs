@@ -337,3 +337,43 @@ fn an_ack_that_overtakes_its_model_waits_for_the_model() {
     assert_eq!(o.statuses.last().unwrap().model_version, 1);
     assert_eq!(a.arbiter().model_version(), 1);
 }
+
+#[test]
+fn the_progress_of_an_episode_counts_its_deferred_steps_as_idle() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = settings(&[
+        ("learner", "fleet"),
+        ("robot_name", "robot_0"),
+        ("expert_mode", "on_demand"),
+        ("min_samples", "10"),
+    ]);
+    let mut n = node(s, Some(dir.path()), None);
+    let mut out = Captured::default();
+    let t0 = Instant::now();
+    n.on_episode(event(EpisodeEvent::START, 0, 0), t0, &mut out);
+    // Steps 0 and 2 answered by the expert, 1, 3 and 4 deferred by the allocator.
+    for k in 0..5 {
+        n.on_observation(obs(0, k), t0, &mut out);
+        if k % 2 == 0 && k < 4 {
+            n.on_expert(expert(0, k), t0, &mut out);
+        } else {
+            n.on_expert_deferred(
+                bagger::msgs::ExpertDeferral {
+                    header: Header::now(""),
+                    episode: 0,
+                    step: k,
+                    reason: bagger::msgs::ExpertDeferral::REASON_NO_EXPERT_FREE.into(),
+                },
+                t0,
+                &mut out,
+            );
+        }
+    }
+    n.on_episode(event(EpisodeEvent::END, 0, 5), t0, &mut out);
+    let p = out
+        .fleet_progress
+        .last()
+        .expect("a FleetProgress at the END");
+    assert_eq!((p.episode, p.length), (0, 5));
+    assert_eq!((p.queries, p.expert_steps, p.idle_steps), (2, 2, 3));
+}

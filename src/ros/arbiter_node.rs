@@ -982,7 +982,7 @@ impl ArbiterNode {
             ev.length,
             queries,
             stats.expert,
-            0,
+            stats.idle,
         ));
         if f.end_episode(ev.episode, now) {
             self.fleet_release(ev.episode, out);
