@@ -342,6 +342,12 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
     publish(&ep_pub, episode_msg(EpisodeEvent::START, e, 0))?;
     tokio::time::sleep(Duration::from_millis(100)).await;
     let base = Instant::now();
+    // The base on the wall clock, to line the steps up with other processes' logs (the
+    // RustDDS event-loop trace, BAGGER_DDS_LOOP_TRACE, prints CLOCK_REALTIME microseconds).
+    let base_epoch_us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros());
+    println!("probe base: epoch_us={base_epoch_us}");
     // The sender: its own thread, sleeping to each tick (no busy wait: the machine has 2
     // cores); the latency counts from the actual publication, not the tick.
     let sender = std::thread::spawn(move || -> anyhow::Result<(Vec<u64>, Vec<u64>)> {
@@ -369,6 +375,10 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
 
     let mut arb_rx = vec![0u64; steps];
     let mut relay_rx = vec![0u64; steps];
+    // When the probe's RustDDS event loop received each output (ns since the Unix epoch), for
+    // BAGGER_PROBE_STEPS: splits a late step into its send path and the probe's own task.
+    let mut arb_rx_dds = vec![0i64; steps];
+    let mut relay_rx_dds = vec![0i64; steps];
     let mut py_rx = vec![0u64; steps];
     let mut last_diag: Option<DiagnosticArray> = None;
     // when each /diagnostics arrived (the arbiter publishes it once a second)
@@ -389,6 +399,12 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
         let hard_end = tokio::time::sleep_until(drain_end + Duration::from_secs(3));
         tokio::pin!(hard_end);
         let mut fresh_diag = false;
+        let mark_dds = |rx: &mut [i64], c: &Command, i: &ros2_client::MessageInfo| {
+            let k = c.step as usize;
+            if c.episode == e && k < rx.len() && rx[k] == 0 {
+                rx[k] = i.received_timestamp().map_or(0, |t| t.to_nanos());
+            }
+        };
         let mark = |rx: &mut [u64], c: &Command| {
             let k = c.step as usize;
             if c.episode == e && k < rx.len() && rx[k] == 0 {
@@ -401,8 +417,14 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
             }
             tokio::select! {
                 biased;
-                Some(Ok((c, _))) = arb.next() => mark(&mut arb_rx, &c),
-                Some(Ok((c, _))) = rel.next() => mark(&mut relay_rx, &c),
+                Some(Ok((c, i))) = arb.next() => {
+                    mark(&mut arb_rx, &c);
+                    mark_dds(&mut arb_rx_dds, &c, &i);
+                }
+                Some(Ok((c, i))) = rel.next() => {
+                    mark(&mut relay_rx, &c);
+                    mark_dds(&mut relay_rx_dds, &c, &i);
+                }
                 Some(Ok((c, _))) = py.next() => mark(&mut py_rx, &c),
                 Some(Ok((d, _))) = diag.next() => {
                     diag_rx.push(base.elapsed().as_nanos() as u64);
@@ -426,6 +448,25 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
     let late_ms = (0.2 * period_ms).min(5.0);
     let relay_lat = latencies(&sent, &relay_rx);
     let arb_lat = latencies(&sent, &arb_rx);
+    // Every step's send time and both latencies, for benches/latency/trace_match.py.
+    if let Ok(path) = std::env::var("BAGGER_PROBE_STEPS") {
+        let mut csv =
+            String::from("step,sent_ms,arbiter_ms,relay_ms,arbiter_dds_rx_ns,relay_dds_rx_ns\n");
+        let f = |x: &Option<f64>| x.map_or(String::new(), |v| format!("{v:.3}"));
+        for k in 0..steps {
+            csv.push_str(&format!(
+                "{k},{:.3},{},{},{},{}\n",
+                sent[k] as f64 / 1e6,
+                f(&arb_lat[k]),
+                f(&relay_lat[k]),
+                arb_rx_dds[k],
+                relay_rx_dds[k]
+            ));
+        }
+        if let Err(e) = std::fs::write(&path, csv) {
+            eprintln!("BAGGER_PROBE_STEPS: writing {path}: {e}");
+        }
+    }
     let mut rows = vec![
         stats("Rust relay (no work)", &relay_lat, late_ms, period_ms),
         stats(

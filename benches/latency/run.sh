@@ -19,6 +19,13 @@
 #   BAGGER_BIN, PROBE_BIN  the binaries (default: target/release/...; built when missing)
 #   WAIT_FRACTION=0.9  the waits for the novice and the expert, and the step deadline, as a
 #                      fraction of the period
+#   TRACE=US           every node with BAGGER_DDS_LOOP_TRACE=US: RustDDS's event loop logs each
+#                      section longer than US microseconds (vendor/README.md), and the arbiter
+#                      with BAGGER_STEP_TRACE (src/ros/step_trace.rs: when each input was sent,
+#                      received and taken, and each command handed to DDS); the run ends with
+#                      benches/latency/trace_match.py's report (the misses against those lines)
+#   BAGGER_DDS_LAZY_EVICTION=1  RustDDS's writers free acknowledged samples only on their 6 s
+#                      timer, as upstream (vendor/README.md), for an A/B run with one build
 #
 # The waits for the novice and the expert, and the step deadline, are WAIT_FRACTION (default
 # 0.9) of the period.
@@ -53,8 +60,14 @@ echo "latency bench: $SECONDS_ARG s at $RATE Hz, layout $LAYOUT, RT=${RT:-0}, wa
      "commit $(git -C "$ROOT" rev-parse --short HEAD 2>/dev/null || echo '?'); $(nproc) cores; load before:$(uptime | sed 's/.*load average://')"
 RUN=()
 if [[ "${RT:-0}" == 1 ]]; then RUN=(chrt -f 20); fi
+if [[ -n "${TRACE:-}" ]]; then export BAGGER_DDS_LOOP_TRACE="$TRACE"; fi
+ARB_ENV=()
+if [[ -n "${TRACE:-}" ]]; then
+    ARB_ENV=(env BAGGER_STEP_TRACE="$LOGS/arbiter-steps.csv")
+    export BAGGER_PROBE_STEPS="$LOGS/probe-steps.csv"
+fi
 PIDS=()
-"${RUN[@]}" "$BIN" arbiter --ros-args --params-file "$ROOT/config/reacher.yaml" -p mode:=realtime \
+"${RUN[@]}" "${ARB_ENV[@]}" "$BIN" arbiter --ros-args --params-file "$ROOT/config/reacher.yaml" -p mode:=realtime \
     -p mc_samples:=32 -p novice:="$LAYOUT" -p novice_timeout_ms:="$WAIT_MS" \
     -p expert_timeout_ms:="$WAIT_MS" -p step_deadline_ms:="$WAIT_MS" > "$LOGS/arbiter.log" 2>&1 &
 PIDS+=($!)
@@ -78,5 +91,11 @@ trap 'kill -INT "${PIDS[@]}" 2>/dev/null; wait "${PIDS[@]}" 2>/dev/null || true'
 }
 echo "load after:$(uptime | sed 's/.*load average://'); logs: $LOGS"
 # The probe's table, its summary line last.
-grep -v '^\[\|^$' "$LOGS/probe.log" | grep -v '^summary:' || true
+grep -v '^\[\|^$\|dds-loop-trace' "$LOGS/probe.log" | grep -v '^summary:' || true
+if [[ -n "${TRACE:-}" ]]; then
+    # The arbiter writes its step trace when it stops.
+    kill -INT "${PIDS[0]}" 2>/dev/null || true
+    wait "${PIDS[0]}" 2>/dev/null || true
+    python3 "$ROOT/benches/latency/trace_match.py" "$LOGS" || true
+fi
 grep '^summary:' "$LOGS/probe.log" | tail -n 1

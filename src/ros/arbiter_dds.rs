@@ -96,9 +96,11 @@ impl Outputs for DdsOutputs {
         if let Some(Err(e)) = self.mac.as_ref().map(|m| m.sign(&mut c)) {
             log::error!("tagging a command: {e}");
         }
+        let (episode, step) = (c.episode, c.step);
         if let Err(e) = self.pubs.command.publish(c) {
             log::error!("publishing a command: {e:?}");
         }
+        super::step_trace::command(episode, step);
     }
     fn decision(&mut self, d: Decision) {
         if let Err(e) = self.pubs.decision.publish(d) {
@@ -682,6 +684,7 @@ pub async fn run_arbiter(opts: ArbiterOptions) -> Result<(), RosError> {
         }
     }
     arb.shutdown(Instant::now(), &mut out);
+    super::step_trace::dump();
     dds.close(out.pubs).await;
     Ok(())
 }
@@ -696,6 +699,7 @@ fn pinned(
     arb: &mut ArbiterNode,
     out: &mut DdsOutputs,
 ) {
+    super::step_trace::input(&h, info);
     if let Some(h) = pins.on_sample(h, info.publisher_gid().to_bytes16()) {
         deliver(h, front, arb, out);
     }

@@ -23,6 +23,7 @@ pub mod standard_dds;
 pub mod standard_io;
 pub mod standard_node;
 pub mod step_timing;
+pub mod step_trace;
 
 use ros2_client::{
     Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
