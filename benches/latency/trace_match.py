@@ -105,6 +105,26 @@ def main() -> int:
             rows = list(csv.DictReader(f))
         sent_at = {int(r["step"]): float(r["sent_ms"]) for r in rows}
         probe_rx = {int(r["step"]): int(r["arbiter_dds_rx_ns"] or 0) for r in rows}
+        relay_rx = {int(r["step"]): int(r["relay_dds_rx_ns"] or 0) for r in rows}
+        period_ms = float(re.search(r"too late > ([\d.]+) ms", probe_text).group(1))  # type: ignore[union-attr]
+
+        # The same steps timed to the probe's RustDDS event loop (its receipt, before the
+        # probe's task takes the sample): what the probe's own task adds drops out.
+        def dds_lat(rx: dict[int, int], k: int) -> float | None:
+            t = rx.get(k, 0)
+            return (t - base * 1000 - int(sent_at[k] * 1e6)) / 1e6 if t > 0 else None
+
+        only_a = only_r = 0
+        for k in sent_at:
+            a, r = dds_lat(probe_rx, k), dds_lat(relay_rx, k)
+            a_miss = a is None or a > period_ms
+            r_miss = r is None or r > period_ms
+            only_a += a_miss and not r_miss
+            only_r += r_miss and not a_miss
+        print(
+            "at the probe's DDS receipt (its event loop, before its task): deadlines missed by the "
+            f"arbiter and not by the relay: {only_a}; by the relay and not by the arbiter: {only_r}"
+        )
 
     def stages(step: int, sent_ms: float) -> list[tuple[str, float]]:
         sent_ns = base * 1000 + int(sent_ms * 1e6)
@@ -133,6 +153,7 @@ def main() -> int:
     elif csv_path.exists():
         print("trace_match: arbiter-steps.csv read, but no probe-steps.csv")
 
+    gaps: dict[str, int] = defaultdict(int)
     print("one-path misses against the trace (t: us after the step was sent):")
     for m in MISS.finditer(probe_text):
         who, step, sent_ms = m.group(1), int(m.group(2)), float(m.group(3))
@@ -143,6 +164,15 @@ def main() -> int:
         st = stages(step, sent_ms)
         if st:
             print("    arbiter: " + ", ".join(f"{label} {v:+.3f}" for label, v in st))
+            # Where the time went: the longest gap along the path (the probe's task last).
+            path = [("sent", 0.0)] + sorted(st, key=lambda x: x[1])
+            if lat != "lost" and who == "arbiter":
+                path.append(("the probe's task", float(lat)))
+            gap = max(zip(path, path[1:], strict=False), key=lambda g: g[1][1] - g[0][1])
+            where = f"{gap[0][0]} -> {gap[1][0]}"
+            if who == "arbiter":
+                gaps[where] += 1
+            print(f"    longest gap: {gap[1][1] - gap[0][1]:.3f} ms, {where}")
         hits = 0
         for name, tr in traces.items():
             for kind, kv in tr:
@@ -161,6 +191,11 @@ def main() -> int:
                     print(f"    {name}: t={t0 - sent:+d} {what}")
         if hits == 0:
             print("    (no long section nor late wake in any process's event loop)")
+    if gaps:
+        print(
+            "arbiter-only misses by their longest gap: "
+            + "; ".join(f"{w}: {n}" for w, n in sorted(gaps.items(), key=lambda g: -g[1]))
+        )
     return 0
 
 
