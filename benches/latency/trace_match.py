@@ -106,7 +106,8 @@ def main() -> int:
         sent_at = {int(r["step"]): float(r["sent_ms"]) for r in rows}
         probe_rx = {int(r["step"]): int(r["arbiter_dds_rx_ns"] or 0) for r in rows}
         relay_rx = {int(r["step"]): int(r["relay_dds_rx_ns"] or 0) for r in rows}
-        period_ms = float(re.search(r"too late > ([\d.]+) ms", probe_text).group(1))  # type: ignore[union-attr]
+        period_m = re.search(r"too late > ([\d.]+) ms", probe_text)
+        period_ms = float(period_m.group(1)) if period_m else float("inf")
 
         # The same steps timed to the probe's RustDDS event loop (its receipt, before the
         # probe's task takes the sample): what the probe's own task adds drops out.
