@@ -45,7 +45,7 @@ def _seg_gap(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def mpc_model() -> mujoco.MjModel:
     """pusher_v5.xml with sites on the fork's four ends and position sensors on them, the
-    object, the elbow and the wrist (the physics untouched)."""
+    object, the elbow and the forearm capsule's end (the physics untouched)."""
     spec = mujoco.MjSpec.from_file(str(gymnasium_asset("pusher_v5.xml")))
     tips = spec.body("tips_arm")
     for name, pos in (("k_neg", [0.0, -0.1, 0.0]), ("k_pos", [0.0, 0.1, 0.0]),
@@ -53,8 +53,11 @@ def mpc_model() -> mujoco.MjModel:
         tips.add_site(name=name, pos=pos)
     for name in ("k_neg", "k_pos", "p_neg", "p_pos"):
         spec.add_sensor(type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=name)
-    for name in ("object", "r_elbow_flex_link", "r_wrist_flex_link"):
+    # The forearm capsule's end (fromto 0 .. 0.291 along the forearm's x, radius 0.05).
+    spec.body("r_forearm_link").add_site(name="fa_end", pos=[0.291, 0.0, 0.0])
+    for name in ("object", "r_elbow_flex_link"):
         spec.add_sensor(type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=mujoco.mjtObj.mjOBJ_BODY, objname=name)
+    spec.add_sensor(type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="fa_end")
     return spec.compile()
 
 
@@ -72,11 +75,15 @@ class PusherMPC:
     w_goal: float = 1.0
     w_gap: float = 0.5
     w_u: float = 0.005
+    w_track: float = 0.0  # the arm's distance (rad) at the horizon from the scripted target
+    w_behind: float = 0.0  # the fork's gap to the object's back (on the goal line) ...
+    behind: float = 0.03  # ... this far behind its centre (m)
     w_safe: float = 100.0
     elbow_min: float = TABLE_Z + 0.06 + 0.007  # the elbow's capsule (radius 0.06) clear of the table
-    wrist_min: float = TABLE_Z + 0.05 + 0.007  # the forearm's (0.05) at the wrist
+    wrist_min: float = TABLE_Z + 0.05 + 0.007  # the forearm's capsule (0.05) at its end
     limit_margin: float = 0.03
     seed: int = 0
+    extrapolate: float = 1.0  # the scripted proposal: its IK target moved on at its last rate
     name: str = "pusher_mpc"
     _model: mujoco.MjModel = field(init=False, repr=False)
 
@@ -96,6 +103,9 @@ class PusherMPC:
         self._kp = mii * self.omega ** 2
         self._kv = 2.0 * mii * self.omega
         self._tips = m.body("tips_arm").id
+        self._joint_damping = m.dof_damping[:ARM].copy()
+        self._mass = np.diag(mii)
+        self._q_script_prev: np.ndarray | None = None
         self._script = PusherJacobian()
         self._rng = np.random.default_rng(self.seed)
         self._plan: np.ndarray | None = None
@@ -107,6 +117,7 @@ class PusherMPC:
         self._script.reset()
         self._plan = None
         self._obj_prev = None
+        self._q_script_prev = None
         self._pushing = False
         self._rng = np.random.default_rng(self.seed)
 
@@ -116,9 +127,13 @@ class PusherMPC:
         mujoco.mj_resetData(self._model, d)
         d.qpos[:ARM] = q
         d.qvel[:ARM] = qd
-        # The slides: obj_slidey then obj_slidex (and the goal's likewise).
-        d.qpos[ARM] = obj[1] - self._obj0[1]
-        d.qpos[ARM + 1] = obj[0] - self._obj0[0]
+        # The slides: obj_slidey then obj_slidex (and the goal's likewise). The observation's
+        # body positions are mj_step's kinematics, from before its last physics step's
+        # integration: the object is one timestep further on (0.5 mm at 0.05 m/s, which is 20%
+        # of the push's force: the contact's force is steep in its depth).
+        lag = self._model.opt.timestep
+        d.qpos[ARM] = obj[1] - self._obj0[1] + lag * obj_vel[1]
+        d.qpos[ARM + 1] = obj[0] - self._obj0[0] + lag * obj_vel[0]
         d.qvel[ARM] = obj_vel[1]
         d.qvel[ARM + 1] = obj_vel[0]
         d.qpos[ARM + 2] = goal[1] - self._goal0[1]
@@ -128,9 +143,24 @@ class PusherMPC:
         return s
 
     def _pd(self, target: np.ndarray, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        return np.clip(self._kp * (target - q) - self._kv * qd, -self.u_max, self.u_max)
+        """The joint loop (the scripted controller's): u = M (w^2 (target - q) - 2 w qd) + D qd,
+        M the arm's mass matrix at this step's observed pose (held over the horizon)."""
+        w = self.omega
+        acc = w * w * (target - q) - 2.0 * w * qd
+        return np.clip(acc @ self._mass.T + self._joint_damping * qd, -self.u_max, self.u_max)
 
-    def _rollout(self, s0: np.ndarray, plans: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    def _set_mass(self, q: np.ndarray) -> None:
+        m, d = self._model, self._data
+        d.qpos[:ARM] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_crb(m, d)
+        full = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, full)
+        self._mass = full[:ARM, :ARM]
+
+    def _rollout(self, s0: np.ndarray, plans: np.ndarray, goal: np.ndarray,
+                 q_end: np.ndarray | None = None) -> np.ndarray:
         """Cost of each plan (n, horizon, 7) from state s0."""
         m = self._model
         n = plans.shape[0]
@@ -153,6 +183,14 @@ class PusherMPC:
             gap = np.minimum(np.minimum(_seg_gap(obj[:, :2], k_neg[:, :2], k_pos[:, :2]),
                                         _seg_gap(obj[:, :2], k_neg[:, :2], p_neg[:, :2])),
                              _seg_gap(obj[:, :2], k_pos[:, :2], p_pos[:, :2]))
+            if self.w_behind > 0:
+                to_goal = goal[:2] - obj[:, :2]
+                dirn = to_goal / np.maximum(np.linalg.norm(to_goal, axis=1, keepdims=True), 1e-9)
+                back = obj[:, :2] - self.behind * dirn
+                gap_b = np.minimum(np.minimum(_seg_gap(back, k_neg[:, :2], k_pos[:, :2]),
+                                              _seg_gap(back, k_neg[:, :2], p_neg[:, :2])),
+                                   _seg_gap(back, k_pos[:, :2], p_pos[:, :2]))
+                cost += self.w_behind * gap_b
             fork_z = 0.25 * (k_neg[:, 2] + k_pos[:, 2] + p_neg[:, 2] + p_pos[:, 2])
             cost += self.w_gap * np.hypot(np.maximum(gap - OBJECT_RADIUS - CAPSULE_RADIUS, 0.0),
                                           fork_z - obj[:, 2])
@@ -201,12 +239,20 @@ class PusherMPC:
             return u_script
         q_script = self._script._q_ref
         assert q_script is not None
-        scripted = np.tile(q_script, (self.horizon, 1))
+        rate = np.zeros(ARM) if self._q_script_prev is None else q_script - self._q_script_prev
+        self._q_script_prev = q_script.copy()
+        steps = np.arange(self.horizon)[:, None]
+        scripted = q_script[None] + self.extrapolate * steps * rate[None]
         if self._plan is None:
             shifted = scripted
         else:
             shifted = np.concatenate([self._plan[1:], self._plan[-1:]])
         s0 = self._state(q, qd, obj, goal, obj_vel)
+        self._last_s0 = s0
+        self._set_mass(q)
+        if self.iters == 0:
+            self._plan = scripted
+            return self._pd(scripted[0], q, qd)
         mean = shifted
         task_map = self._task_map(q)
         for it in range(self.iters):
@@ -215,8 +261,11 @@ class PusherMPC:
             for b in bases:
                 plans.append(b[None] + self._noise(self.samples, task_map))
             allp = np.concatenate(plans)
-            c = self._rollout(s0, allp, goal)
-            w = np.exp(-(c - c.min()) / self.lam)
-            mean = np.tensordot(w / w.sum(), allp, axes=1)
+            c = self._rollout(s0, allp, goal, scripted[-1])
+            if self.lam > 0:
+                w = np.exp(-(c - c.min()) / self.lam)
+                mean = np.tensordot(w / w.sum(), allp, axes=1)
+            else:
+                mean = allp[int(np.argmin(c))]
         self._plan = mean
         return self._pd(mean[0], q, qd)
