@@ -1,26 +1,38 @@
-"""Pusher expert: sampling model-predictive control (MPPI) on the expert's own copy of
-pusher_v5.xml, around the scripted Jacobian controller (experts/pusher_jacobian.py).
+"""Pusher expert, experimental: sampling model-predictive control (MPPI) on the expert's own copy
+of pusher_v5.xml, around the scripted Jacobian controller (experts/pusher_jacobian.py), which
+also drives the approach until its descent to the object begins (`early`; else its push).
 
 Every step, from the observation alone (arm joints and velocities, object and goal positions;
-the object's velocity is estimated from the last two observations):
+the object's velocity is estimated from the last two observations, and its position moved on
+by one physics step: the observation's body positions are mj_step's kinematics, computed
+before the step's last integration):
   * the decision is a sequence of `horizon` joint targets, one per control step; the torque of
-    a step is the joint PD law u = clip(kp (target - q) - kv qd, +-u_max), held over the step's
-    5 physics steps as the sim holds an action, so the rollouts apply exactly what the expert
-    would send;
+    a step is the scripted controller's joint loop u = M (w^2 (target - q) - 2 w qd) + D qd (M
+    at the observed pose), clipped to +-u_max and held over the step's 5 physics steps as the
+    sim holds an action, so the rollouts apply exactly what the expert would send;
   * proposals: the last plan shifted by a step, and the scripted controller's IK target of
-    this step held over the horizon; `samples` perturbations of each (Gaussian on 3 knots,
-    linearly interpolated), rolled out with mujoco.rollout on a copy of the model set to the
-    observed state;
-  * cost per rollout, summed over its steps: the object's distance from the goal in the plane,
-    the fork's (its three capsules') gap to the object, the torques (the reward's 0.1 |u|^2),
-    and penalties for what the safety events count: joints near their stops, the elbow and
-    the wrist low over the table (their capsules do not collide in the physics);
+    this step moved on at its last rate; `samples` perturbations of each (Gaussian on 3 knots
+    in the fork's x, y, z and yaw, mapped to the joints by the fork's Jacobian), rolled out
+    with mujoco.rollout from the observed state;
+  * cost per rollout, summed over its steps: the object's distance from the goal in the plane
+    (weighted up toward the horizon), the fork's (its three capsules') gap to the object in
+    the plane and height, the torques, and penalties for what the safety events count: joints
+    near their stops, the elbow's and the forearm's capsules low over the table (they do not
+    collide in the physics);
   * MPPI: the plan = the cost-weighted mean (exp(-(c - c_min) / lambda)) of the samples,
     `iters` times; the first target gives this step's torque.
+
+Measured (docs/RESULTS.md, "Pusher", "An MPC expert"): on tuning seeds 2000-2019 it matches
+the scripted controller (15 of 20 against 16), 90 ms per step alone on this machine; the
+rollouts predict the sim to within 3% of a step's push. Not the task's expert.
+
+    python -m sim_bridge.experts.pusher_mpc --first-seed 2000 --seeds 10
 """
 
 from __future__ import annotations
 
+import argparse
+import time
 from dataclasses import dataclass, field
 
 import mujoco
@@ -64,8 +76,8 @@ def mpc_model() -> mujoco.MjModel:
 @dataclass
 class PusherMPC:
     horizon: int = 10  # control steps (0.05 s each)
-    samples: int = 32  # rollouts per proposal and iteration
-    iters: int = 2
+    samples: int = 16  # rollouts per proposal and iteration
+    iters: int = 1
     sigma_xy: float = 0.02  # m: the knots' perturbation of the fork in the plane ...
     sigma_z: float = 0.01  # ... in height ...
     sigma_yaw: float = 0.1  # ... and in yaw (rad), mapped to the joints by the Jacobian
@@ -83,6 +95,7 @@ class PusherMPC:
     wrist_min: float = TABLE_Z + 0.05 + 0.007  # the forearm's capsule (0.05) at its end
     limit_margin: float = 0.03
     seed: int = 0
+    early: bool = True  # MPC from the scripted descent on (else from its push on)
     extrapolate: float = 1.0  # the scripted proposal: its IK target moved on at its last rate
     name: str = "pusher_mpc"
     _model: mujoco.MjModel = field(init=False, repr=False)
@@ -233,7 +246,7 @@ class PusherMPC:
         obj_vel = np.zeros(2) if self._obj_prev is None else (obj[:2] - self._obj_prev) / dt
         self._obj_prev = obj[:2].copy()
         u_script = self._script.act(o)
-        if not self._pushing and self._script._pushing:
+        if not self._pushing and (self._script._pushing or (self.early and self._script._descending)):
             self._pushing = True
         if not self._pushing:
             return u_script
@@ -269,3 +282,38 @@ class PusherMPC:
                 mean = allp[int(np.argmin(c))]
         self._plan = mean
         return self._pd(mean[0], q, qd)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Score this expert as eval-expert scores the task's: `success S of N` last."""
+    from ..tasks import Pusher, step_safety
+
+    p = argparse.ArgumentParser(description="score the experimental MPC Pusher expert over seeds")
+    p.add_argument("--first-seed", type=int, default=2000)
+    p.add_argument("--seeds", type=int, default=10)
+    args = p.parse_args(argv)
+    task, expert = Pusher(), PusherMPC()
+    rets, dists, unsafe, steps, t0 = [], [], 0, 0, time.perf_counter()
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        obs = task.reset(seed)
+        expert.reset()
+        d0, ret, events = task.distance(), 0.0, 0
+        for _ in range(task.max_steps):
+            res = task.step(expert.act(obs))
+            obs, ret, steps = res.observation, ret + res.reward, steps + 1
+            events += step_safety(task, res).unsafe
+        dists.append(task.distance())
+        rets.append(ret)
+        unsafe += events > 0
+        print(f"seed {seed}: {d0:.3f} -> {dists[-1]:.3f} m, return {ret:.2f}, steps with a safety event {events}",
+              flush=True)
+    r = np.array(rets)
+    print(f"{args.seeds} seeds from {args.first_seed}: return {r.mean():.3f} +- {r.std():.3f}, "
+          f"{1e3 * (time.perf_counter() - t0) / steps:.1f} ms per step, episodes with a safety event {unsafe}")
+    print(f"mean return {r.mean():.3f}")
+    print(f"success {int(np.sum(np.array(dists) < task.success_radius))} of {args.seeds}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
