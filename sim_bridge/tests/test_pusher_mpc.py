@@ -33,7 +33,7 @@ def test_a_rollout_from_the_observation_predicts_the_pushed_object() -> None:
     assert np.mean(errors) < 0.05 * np.mean(moved), (errors, moved)
 
 
-def test_the_mpc_expert_is_torque_capped_and_sees_only_the_observation() -> None:
+def test_the_mpc_expert_is_torque_capped_and_plans_on_its_own_model() -> None:
     task, expert = Pusher(), PusherMPC()
     obs = task.reset(1000)
     expert.reset()

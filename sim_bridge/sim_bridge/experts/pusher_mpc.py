@@ -24,7 +24,7 @@ before the step's last integration):
 
 Measured (docs/RESULTS.md, "Pusher", "An MPC expert"): on tuning seeds 2000-2019 it matches
 the scripted controller (15 of 20 against 16), 90 ms per step alone on this machine; the
-rollouts predict the sim to within 3% of a step's push. Not the task's expert.
+rollouts predict the sim to within 5% of a step's push (a test pins it). Not the task's expert.
 
     python -m sim_bridge.experts.pusher_mpc --first-seed 2000 --seeds 10
 """
