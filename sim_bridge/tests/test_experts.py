@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from sim_bridge.__main__ import rollout_expert
-from sim_bridge.experts.reacher_ik import ik_solutions, L1, L2
+from sim_bridge.experts.reacher_ik import L1, L2, ik_solutions, wrap
 
 
 def test_ik_solutions_reach_the_point() -> None:
@@ -44,3 +44,60 @@ def test_hopper_weights_record_how_they_were_made() -> None:
     assert e.M.shape == (3, 11) and np.all(e.sd > 0)
     assert e.metadata["method"].startswith("ARS")
     assert float(e.metadata["eval_return_mean"]) >= 3000.0
+
+
+def _obs(q: tuple[float, float], target: tuple[float, float]) -> np.ndarray:
+    """A Reacher-v5 observation with the arm at joints q, at rest, the target at `target`."""
+    tip = np.array([L1 * np.cos(q[0]) + L2 * np.cos(q[0] + q[1]), L1 * np.sin(q[0]) + L2 * np.sin(q[0] + q[1])])
+    t = np.asarray(target)
+    return np.concatenate([np.cos(q), np.sin(q), t, [0.0, 0.0], tip - t])
+
+
+def test_reacher_variants_keep_or_switch_the_ik_branch() -> None:
+    from sim_bridge.experts.reacher_ik import make
+
+    target = (0.12, 0.05)
+    up, down = ik_solutions(*target)
+    mid = (up + down) / 2.0
+    # Joints a little nearer `up`, then a little nearer `down` (by 0.1 rad, under the margin).
+    a = mid + 0.05 * (up - down) / np.linalg.norm(up - down)
+    b = mid - 0.05 * (up - down) / np.linalg.norm(up - down)
+    far_b = down + 0.01 * (up - down)
+    for name, second, third in (("nearest", down, down), ("hysteresis", up, down), ("episode", up, up)):
+        ex = make(name)
+        ex.reset()
+        for q, want in ((a, up), (b, second), (far_b, third)):
+            u = ex.act(_obs((q[0], q[1]), target))
+            expect = np.clip(ex.kp * np.asarray(wrap(want - q)), -ex.u_max, ex.u_max)
+            assert np.allclose(u, expect), (name, q, u, expect)
+        # reset() forgets the branch: the nearer one again.
+        ex.reset()
+        u = ex.act(_obs((b[0], b[1]), target))
+        assert np.allclose(u, np.clip(ex.kp * np.asarray(wrap(down - b)), -ex.u_max, ex.u_max)), name
+
+
+def test_reacher_variant_by_name_and_environment(monkeypatch) -> None:
+    import pytest
+
+    from sim_bridge.experts import make_expert
+    from sim_bridge.experts.reacher_ik import DEFAULT_VARIANT, ENV, make
+
+    monkeypatch.delenv(ENV, raising=False)
+    assert make_expert("reacher").name == make(DEFAULT_VARIANT).name
+    monkeypatch.setenv(ENV, "episode")
+    assert make_expert("reacher").name == "reacher_ik_episode"
+    monkeypatch.setenv(ENV, "nearest")
+    assert make_expert("reacher").name == "reacher_ik"
+    with pytest.raises(ValueError, match="no Reacher expert variant"):
+        make("elbow_sideways")
+
+
+def test_reacher_episode_variant_over_100_seeds(monkeypatch) -> None:
+    # The branch fixed per episode: as good as the per-step choice on the expert's own episodes.
+    from sim_bridge.experts.reacher_ik import ENV
+
+    monkeypatch.setenv(ENV, "episode")
+    results = [rollout_expert("reacher", s) for s in range(100)]
+    rets = np.array([r for r, _, _ in results])
+    assert rets.mean() >= -3.45, rets.mean()
+    assert max(d for _, _, d in results) < 0.02

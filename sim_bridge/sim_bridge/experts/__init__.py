@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 from .base import Expert
 from .reacher_ik import ReacherIK
+from .reacher_ik import make as _reacher
 
 
 def _hopper() -> Expert:
@@ -14,7 +15,7 @@ def _hopper() -> Expert:
     return HopperLinear.load()
 
 
-EXPERTS: dict[str, Callable[[], Expert]] = {"reacher": ReacherIK, "hopper": _hopper}
+EXPERTS: dict[str, Callable[[], Expert]] = {"reacher": _reacher, "hopper": _hopper}
 
 
 def make_expert(task: str) -> Expert:

@@ -1,14 +1,24 @@
 """Reacher expert: closed-form 2-link inverse kinematics, then a torque-capped joint PD.
 
-From the observation alone: the joint angles (atan2 of their sin, cos), the joint velocities and
-the target position. Of the two IK solutions (elbow up / down) the one nearer the current joints
-is taken; the PD `u = clip(kp (q* - q) - kd qd, +-u_max)` tracks it. Capping the torque well
-below the actuator's 1.0 pays because Reacher's reward charges |u|^2 every step.
+From the observation: the joint angles (atan2 of their sin, cos), the joint velocities and
+the target position. Of the two IK solutions (elbow up / down) one is tracked by the PD
+`u = clip(kp (q* - q) - kd qd, +-u_max)`. Capping the torque well below the actuator's 1.0 pays
+because Reacher's reward charges |u|^2 every step.
+
+Which solution (the variant, `BAGGER_REACHER_EXPERT` or `make(variant)`):
+- `nearest` (the expert of every table up to issue 13's query-curve study): the solution nearer
+  the present joints, chosen afresh every step. Stateless, but discontinuous where the two are
+  equally near: the novice's errors above tau concentrate there (docs/RESULTS.md).
+- `hysteresis`: the nearer one at the episode's first step, then kept unless the other is nearer
+  by more than `margin` rad (joint-space distance).
+- `episode`: the nearer one at the episode's first step, kept for the whole episode.
+The last two remember the branch between steps: `reset()` (every episode) clears it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -38,9 +48,31 @@ class ReacherIK:
     kd: float = 0.06
     u_max: float = 0.3
     name: str = "reacher_ik"
+    # None: the nearer solution every step (stateless). A number: switch to the other solution
+    # only when it is nearer by more than this (rad); inf: never within an episode.
+    margin: float | None = None
+    # 0 or 1: always that solution (elbow +acos / -acos), whatever the joints; overrides margin.
+    fixed: int | None = None
+    switches: int = field(default=0, init=False)
+    _branch: int | None = field(default=None, init=False, repr=False)
 
     def reset(self) -> None:
-        pass
+        self._branch = None
+
+    def branch(self, q: np.ndarray, sols: list[np.ndarray]) -> int:
+        """The index into `sols` this step tracks (and, with a margin, remembers)."""
+        if self.fixed is not None:
+            return self.fixed
+        dist = [float(np.sqrt(np.sum(np.asarray(wrap(s - q)) ** 2))) for s in sols]
+        nearest = min(range(len(sols)), key=lambda i: dist[i])
+        if self.margin is None:
+            return nearest
+        if self._branch is None:
+            self._branch = nearest
+        elif nearest != self._branch and dist[nearest] + self.margin < dist[self._branch]:
+            self._branch = nearest
+            self.switches += 1
+        return self._branch
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         o = np.asarray(observation, dtype=np.float64)
@@ -49,7 +81,33 @@ class ReacherIK:
         # Fingertip-to-target in the observation gives the target relative to the arm base
         # exactly as the target joints do (the arm base is at the origin).
         tx, ty = o[4], o[5]
-        best = min(ik_solutions(tx, ty), key=lambda s: float(np.sum(wrap(s - q) ** 2)))
+        sols = ik_solutions(tx, ty)
+        if self.margin is None and self.fixed is None:
+            best = min(sols, key=lambda s: float(np.sum(wrap(s - q) ** 2)))
+        else:
+            best = sols[self.branch(q, sols)]
         err = wrap(best - q)
         u = self.kp * err - self.kd * qd
         return np.clip(u, -self.u_max, self.u_max)
+
+
+# Variants by name (module docstring). The default is what `make()` gives without a name.
+HYSTERESIS_MARGIN = 0.5
+VARIANTS: dict[str, dict[str, float | int | None]] = {
+    "nearest": {},
+    "hysteresis": {"margin": HYSTERESIS_MARGIN},
+    "episode": {"margin": float("inf")},
+    "elbow_pos": {"fixed": 0},
+    "elbow_neg": {"fixed": 1},
+}
+DEFAULT_VARIANT = "nearest"
+ENV = "BAGGER_REACHER_EXPERT"
+
+
+def make(variant: str | None = None) -> ReacherIK:
+    """The Reacher expert `variant` (or $BAGGER_REACHER_EXPERT, else DEFAULT_VARIANT)."""
+    name = variant or os.environ.get(ENV) or DEFAULT_VARIANT
+    if name not in VARIANTS:
+        raise ValueError(f"no Reacher expert variant {name!r}; known: {', '.join(VARIANTS)}")
+    suffix = "" if name == "nearest" else f"_{name}"
+    return ReacherIK(name=f"reacher_ik{suffix}", **VARIANTS[name])  # type: ignore[arg-type]

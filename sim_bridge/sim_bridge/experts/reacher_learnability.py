@@ -9,7 +9,13 @@ DAgger run visits while its novice still errs), labelled with the expert's actio
 split 80/20 into training and test. sklearn's MLPRegressor stands in for the Rust learner
 (same layers and loss: ReLU, MSE, Adam, early stopping on a 10% validation split).
 
-    python -m sim_bridge.experts.reacher_learnability [--episodes 300] [--hidden 16,16 [64,64 ...]]
+Each expert variant (reacher_ik.VARIANTS) is first evaluated alone on seeds 0..eval_seeds-1
+(mean return, final distance, branch switches per episode), then measured on the same
+episodes' seeds and noise draws, so the variants compare label for label.
+
+    python -m sim_bridge.experts.reacher_learnability [--episodes 300 [100 ...]]
+        [--experts nearest,hysteresis,episode] [--eval-seeds 100] [--noise 0 0.1 0.3]
+        [--hidden 16,16 [64,64 ...]]
 """
 
 from __future__ import annotations
@@ -21,17 +27,22 @@ from sklearn.neural_network import MLPRegressor
 from sklearn.preprocessing import StandardScaler
 
 from ..tasks.reacher import Reacher
-from .reacher_ik import ReacherIK, ik_solutions, wrap
+from .reacher_ik import VARIANTS, ik_solutions, make, wrap
 
 
-def collect(episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+NOISE = (0.0, 0.1, 0.3)
+
+
+def collect(episodes: int, seed: int, variant: str = "nearest", noise_levels: tuple[float, ...] = NOISE
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(states, expert actions, episode index, the IK branches' cost gap) over `episodes`."""
-    task, expert = Reacher(), ReacherIK()
+    task, expert = Reacher(), make(variant)
     rng = np.random.default_rng(seed)
     xs, ys, ep, gap = [], [], [], []
     for e in range(episodes):
         obs = task.reset(seed * 100000 + e)
-        noise = float(rng.choice([0.0, 0.1, 0.3]))
+        expert.reset()
+        noise = float(rng.choice(noise_levels))
         for _ in range(task.max_steps):
             a = expert.act(obs)
             q = np.arctan2(obs[2:4], obs[0:2])
@@ -45,23 +56,28 @@ def collect(episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return np.array(xs), np.array(ys), np.array(ep), np.array(gap)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--episodes", type=int, default=300)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--tau", type=float, default=0.15)
-    p.add_argument("--k", type=float, default=2.0)
-    p.add_argument("--hidden", nargs="+", default=["16,16"])
-    args = p.parse_args(argv)
-    x, y, ep, gap = collect(args.episodes, args.seed)
-    test = ep >= int(0.8 * args.episodes)
+def evaluate(variant: str, seeds: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """The expert alone (no noise) on seeds 0..seeds-1: returns, final distances, switches/episode."""
+    task, expert = Reacher(), make(variant)
+    rets, dists = [], []
+    for s in range(seeds):
+        obs = task.reset(s)
+        expert.reset()
+        ret = 0.0
+        for _ in range(task.max_steps):
+            res = task.step(expert.act(obs))
+            obs, ret = res.observation, ret + res.reward
+        rets.append(ret)
+        dists.append(float(task.distance()))
+    return np.array(rets), np.array(dists), expert.switches / max(seeds, 1)
+
+
+def learnability(variant: str, episodes: int, args: argparse.Namespace) -> None:
+    x, y, ep, gap = collect(episodes, args.seed, variant, tuple(args.noise))
+    test = ep >= int(0.8 * episodes)
     scaler = StandardScaler().fit(x[~test])
     xs = scaler.transform(x)
-    print(f"{len(x)} states ({int((~test).sum())} training, {int(test.sum())} test); "
-          f"expert |u| at its cap 0.3 on {np.mean(np.abs(y) >= 0.3 - 1e-9):.0%} of the torques")
     near = gap[test] < np.quantile(gap, 0.1)
-    print(f"hidden    | test error ||novice - expert||: median / p90 | > tau/k {args.tau / args.k:.3f} | "
-          f"> tau {args.tau:.2f} | > tau near an IK branch switch (10% of states)")
     for h in args.hidden:
         layers = tuple(int(v) for v in h.split(","))
         net = MLPRegressor(hidden_layer_sizes=layers, activation="relu", max_iter=2000,
@@ -70,9 +86,41 @@ def main(argv: list[str] | None = None) -> int:
         net.fit(xs[~test], y[~test])
         err = np.linalg.norm(np.clip(net.predict(xs[test]), -1.0, 1.0) - y[test], axis=1)
         big = err > args.tau
-        print(f"{h:<9} | {np.median(err):.3f} / {np.quantile(err, 0.9):.3f}                     | "
-              f"{np.mean(err > args.tau / args.k):.1%}          | {np.mean(big):.1%}      | "
-              f"{np.mean(big[near]):.1%} (vs {np.mean(big[~near]):.1%} elsewhere)")
+        print(f"| {variant} | {int((~test).sum())} ({episodes} episodes) | {h} | {np.median(err):.3f} | "
+              f"{np.quantile(err, 0.9):.3f} | {np.mean(err > args.tau / args.k):.1%} | {np.mean(big):.1%} | "
+              f"{np.mean(big[near]):.1%} / {np.mean(big[~near]):.1%} |", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--episodes", type=int, nargs="+", default=[300])
+    p.add_argument("--experts", default="nearest", help=f"comma-separated, of {', '.join(VARIANTS)}")
+    p.add_argument("--eval-seeds", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--noise", type=float, nargs="+", default=list(NOISE),
+                   help="action noise std levels, one drawn per episode")
+    p.add_argument("--tau", type=float, default=0.15)
+    p.add_argument("--k", type=float, default=2.0)
+    p.add_argument("--hidden", nargs="+", default=["16,16"])
+    args = p.parse_args(argv)
+    variants = [v for v in args.experts.split(",") if v]
+    for v in variants:
+        if v not in VARIANTS:
+            p.error(f"unknown expert {v!r}; known: {', '.join(VARIANTS)}")
+    if args.eval_seeds > 0:
+        print(f"| expert | return over seeds 0-{args.eval_seeds - 1} (mean +- std) | min | "
+              "final distance mean / max | branch switches per episode |")
+        print("|---|---|---|---|---|")
+        for v in variants:
+            rets, dists, sw = evaluate(v, args.eval_seeds)
+            print(f"| {v} | {rets.mean():.3f} +- {rets.std():.3f} | {rets.min():.3f} | "
+                  f"{dists.mean() * 100:.2f} / {dists.max() * 100:.2f} cm | {sw:.2f} |", flush=True)
+    print(f"\n| expert | labels | hidden | median error | p90 | > tau/k {args.tau / args.k:.3f} | "
+          f"> tau {args.tau:.2f} | > tau near an IK branch switch (10% of states) / elsewhere |")
+    print("|---|---|---|---|---|---|---|---|")
+    for episodes in args.episodes:
+        for v in variants:
+            learnability(v, episodes, args)
     return 0
 
 
