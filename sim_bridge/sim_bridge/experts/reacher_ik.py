@@ -53,6 +53,9 @@ class ReacherIK:
     margin: float | None = None
     # 0 or 1: always that solution (elbow +acos / -acos), whatever the joints; overrides margin.
     fixed: int | None = None
+    # > 0: the two solutions' PD torques blended, weight sigmoid((d_other - d_this) / blend)
+    # by their joint-space distances d (rad): continuous in the state; overrides the rest.
+    blend: float = 0.0
     switches: int = field(default=0, init=False)
     _branch: int | None = field(default=None, init=False, repr=False)
 
@@ -82,6 +85,11 @@ class ReacherIK:
         # exactly as the target joints do (the arm base is at the origin).
         tx, ty = o[4], o[5]
         sols = ik_solutions(tx, ty)
+        if self.blend > 0.0:
+            d = [float(np.sqrt(np.sum(np.asarray(wrap(s - q)) ** 2))) for s in sols]
+            w = 1.0 / (1.0 + np.exp(np.clip((d[0] - d[1]) / self.blend, -50.0, 50.0)))
+            us = [np.clip(self.kp * np.asarray(wrap(s - q)) - self.kd * qd, -self.u_max, self.u_max) for s in sols]
+            return w * us[0] + (1.0 - w) * us[1]
         if self.margin is None and self.fixed is None:
             best = min(sols, key=lambda s: float(np.sum(wrap(s - q) ** 2)))
         else:
@@ -99,6 +107,9 @@ VARIANTS: dict[str, dict[str, float | int | None]] = {
     "episode": {"margin": float("inf")},
     "elbow_pos": {"fixed": 0},
     "elbow_neg": {"fixed": 1},
+    "blend": {"blend": 0.1},
+    "blend_0.2": {"blend": 0.2},
+    "blend_0.3": {"blend": 0.3},
 }
 DEFAULT_VARIANT = "nearest"
 ENV = "BAGGER_REACHER_EXPERT"
