@@ -45,11 +45,13 @@ def goal_rows(configs: dict[str, Config], label: str, seeds: int | None) -> list
         worst = min(mean_ep)
         share, _, _ = _per_episode(c.runs, "expert_share")
         last10 = sum(share[-10:]) / len(share[-10:])
+        mid = share[40:50]
+        mid_s = f"{sum(mid) / len(mid):.1%}" if mid else "n/a"
         q_rel = f"{q / dq:.1%}" if not math.isnan(dq) else "n/a"
         goal = (not math.isnan(dq) and q / dq <= 0.25, worst >= 2 * expert_ep, last10 <= 0.10)
         rows.append(f"| {label} | {name} | {len(c.runs)} | {full} | {q:.0f} +- {q_sd:.0f} | {q_rel} | "
                     f"{worst:.2f} ({worst / expert_ep:.2f}x the expert's {expert_ep:.2f}) | "
-                    f"{share[0]:.1%} / {sum(share[40:50]) / 10:.1%} / {last10:.1%} | "
+                    f"{share[0]:.1%} / {mid_s} / {last10:.1%} | "
                     f"{sum(r.cumulative for r in c.runs) / len(c.runs):.1f} | "
                     f"{'/'.join('yes' if g else 'no' for g in goal)} |")
     return rows
