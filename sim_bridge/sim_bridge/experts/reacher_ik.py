@@ -56,26 +56,34 @@ class ReacherIK:
     # > 0: the two solutions' PD torques blended, weight sigmoid((d_other - d_this) / blend)
     # by their joint-space distances d (rad): continuous in the state; overrides the rest.
     blend: float = 0.0
+    # Changes of the tracked solution within episodes, counted over the expert's life (for
+    # blend: of the one with the larger weight). Counting changes no action.
     switches: int = field(default=0, init=False)
     _branch: int | None = field(default=None, init=False, repr=False)
+    _last: int | None = field(default=None, init=False, repr=False)
 
     def reset(self) -> None:
         self._branch = None
+        self._last = None
 
-    def branch(self, q: np.ndarray, sols: list[np.ndarray]) -> int:
-        """The index into `sols` this step tracks (and, with a margin, remembers)."""
+    def branch(self, cost: list[float]) -> int:
+        """The solution this step tracks, from the squared joint-space distances `cost` to the
+        two (and, with a margin, the one it tracked before)."""
         if self.fixed is not None:
             return self.fixed
-        dist = [float(np.sqrt(np.sum(np.asarray(wrap(s - q)) ** 2))) for s in sols]
-        nearest = min(range(len(sols)), key=lambda i: dist[i])
+        nearest = 0 if cost[0] <= cost[1] else 1
         if self.margin is None:
             return nearest
         if self._branch is None:
             self._branch = nearest
-        elif nearest != self._branch and dist[nearest] + self.margin < dist[self._branch]:
+        elif nearest != self._branch and np.sqrt(cost[nearest]) + self.margin < np.sqrt(cost[self._branch]):
             self._branch = nearest
-            self.switches += 1
         return self._branch
+
+    def _track(self, i: int) -> None:
+        if self._last is not None and i != self._last:
+            self.switches += 1
+        self._last = i
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         o = np.asarray(observation, dtype=np.float64)
@@ -85,16 +93,16 @@ class ReacherIK:
         # exactly as the target joints do (the arm base is at the origin).
         tx, ty = o[4], o[5]
         sols = ik_solutions(tx, ty)
+        cost = [float(np.sum(np.asarray(wrap(s - q)) ** 2)) for s in sols]
         if self.blend > 0.0:
-            d = [float(np.sqrt(np.sum(np.asarray(wrap(s - q)) ** 2))) for s in sols]
+            d = np.sqrt(cost)
             w = 1.0 / (1.0 + np.exp(np.clip((d[0] - d[1]) / self.blend, -50.0, 50.0)))
             us = [np.clip(self.kp * np.asarray(wrap(s - q)) - self.kd * qd, -self.u_max, self.u_max) for s in sols]
+            self._track(0 if w >= 0.5 else 1)
             return w * us[0] + (1.0 - w) * us[1]
-        if self.margin is None and self.fixed is None:
-            best = min(sols, key=lambda s: float(np.sum(wrap(s - q) ** 2)))
-        else:
-            best = sols[self.branch(q, sols)]
-        err = wrap(best - q)
+        i = self.branch(cost)
+        self._track(i)
+        err = wrap(sols[i] - q)
         u = self.kp * err - self.kd * qd
         return np.clip(u, -self.u_max, self.u_max)
 

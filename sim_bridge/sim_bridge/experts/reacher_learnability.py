@@ -34,15 +34,18 @@ NOISE = (0.0, 0.1, 0.3)
 
 
 def collect(episodes: int, seed: int, variant: str = "nearest", noise_levels: tuple[float, ...] = NOISE
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(states, expert actions, episode index, the IK branches' cost gap) over `episodes`."""
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[float, list[int]]]:
+    """(states, expert actions, episode index, the IK branches' cost gap) over `episodes`, and
+    per noise level [episodes, episodes in which the expert's tracked IK solution changed]."""
     task, expert = Reacher(), make(variant)
     rng = np.random.default_rng(seed)
     xs, ys, ep, gap = [], [], [], []
+    switched: dict[float, list[int]] = {n: [0, 0] for n in noise_levels}
     for e in range(episodes):
         obs = task.reset(seed * 100000 + e)
         expert.reset()
         noise = float(rng.choice(noise_levels))
+        before = expert.switches
         for _ in range(task.max_steps):
             a = expert.act(obs)
             q = np.arctan2(obs[2:4], obs[0:2])
@@ -53,7 +56,9 @@ def collect(episodes: int, seed: int, variant: str = "nearest", noise_levels: tu
             gap.append(abs(costs[0] - costs[1]))
             act = np.clip(a + noise * rng.standard_normal(2), task.action_low, task.action_high)
             obs = task.step(act).observation
-    return np.array(xs), np.array(ys), np.array(ep), np.array(gap)
+        switched[noise][0] += 1
+        switched[noise][1] += int(expert.switches > before)
+    return np.array(xs), np.array(ys), np.array(ep), np.array(gap), switched
 
 
 def evaluate(variant: str, seeds: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -73,11 +78,12 @@ def evaluate(variant: str, seeds: int) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 def learnability(variant: str, episodes: int, args: argparse.Namespace) -> None:
-    x, y, ep, gap = collect(episodes, args.seed, variant, tuple(args.noise))
+    x, y, ep, gap, switched = collect(episodes, args.seed, variant, tuple(args.noise))
     test = ep >= int(0.8 * episodes)
     scaler = StandardScaler().fit(x[~test])
     xs = scaler.transform(x)
     near = gap[test] < np.quantile(gap, 0.1)
+    sw = ", ".join(f"{n:g}: {k} of {m}" for n, (m, k) in switched.items())
     for h in args.hidden:
         layers = tuple(int(v) for v in h.split(","))
         net = MLPRegressor(hidden_layer_sizes=layers, activation="relu", max_iter=2000,
@@ -88,7 +94,7 @@ def learnability(variant: str, episodes: int, args: argparse.Namespace) -> None:
         big = err > args.tau
         print(f"| {variant} | {int((~test).sum())} ({episodes} episodes) | {h} | {np.median(err):.3f} | "
               f"{np.quantile(err, 0.9):.3f} | {np.mean(err > args.tau / args.k):.1%} | {np.mean(big):.1%} | "
-              f"{np.mean(big[near]):.1%} / {np.mean(big[~near]):.1%} |", flush=True)
+              f"{np.mean(big[near]):.1%} / {np.mean(big[~near]):.1%} | {sw} |", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,8 +122,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {v} | {rets.mean():.3f} +- {rets.std():.3f} | {rets.min():.3f} | "
                   f"{dists.mean() * 100:.2f} / {dists.max() * 100:.2f} cm | {sw:.2f} |", flush=True)
     print(f"\n| expert | labels | hidden | median error | p90 | > tau/k {args.tau / args.k:.3f} | "
-          f"> tau {args.tau:.2f} | > tau near an IK branch switch (10% of states) / elsewhere |")
-    print("|---|---|---|---|---|---|---|---|")
+          f"> tau {args.tau:.2f} | > tau near an IK branch switch (10% of states) / elsewhere | "
+          "episodes with a branch change, by noise std |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for episodes in args.episodes:
         for v in variants:
             learnability(v, episodes, args)
