@@ -8,7 +8,8 @@ expert share over the last 10 episodes.
 
 DIR is a runs directory (DIR/<config>/seed-<s>/metrics.csv, DIR/expert_only/ the reference on the
 same seeds); `--seeds N` keeps seeds 0..N-1 only, so that directories compare on the same seeds.
-Without a dagger configuration in DIR, DAgger's queries are every step (DAgger labels every state).
+Without a dagger configuration in DIR, DAgger's queries are --dagger-queries (default 5000: DAgger
+labels every step of 100 episodes of 50).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from pathlib import Path
 from ..report import REFERENCE, Config, _mean_std, _per_episode, load
 
 
-def goal_rows(configs: dict[str, Config], label: str, seeds: int | None) -> list[str]:
+def goal_rows(configs: dict[str, Config], label: str, seeds: int | None,
+              dagger_queries: float = math.nan) -> list[str]:
     # Unfinished runs (an experiment still going) are left out: only runs of the full length.
     full = max((len(r.returns) for c in configs.values() for r in c.runs), default=0)
     for c in configs.values():
@@ -40,7 +42,7 @@ def goal_rows(configs: dict[str, Config], label: str, seeds: int | None) -> list
         if dagger is not None and dagger.runs:
             dq = _mean_std([float(r.total_queries) for r in dagger.runs])[0]
         else:
-            dq = math.nan
+            dq = dagger_queries
         mean_ep, _, _ = _per_episode(c.runs, "returns")
         worst = min(mean_ep)
         share, _, _ = _per_episode(c.runs, "expert_share")
@@ -62,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("dirs", nargs="+", type=Path)
     p.add_argument("--label", nargs="*", default=[])
     p.add_argument("--seeds", type=int, default=None)
+    p.add_argument("--dagger-queries", type=float, default=5000.0,
+                   help="DAgger's queries where DIR has no dagger runs (it labels every step: 100 x 50)")
     args = p.parse_args(argv)
     print("| expert | configuration | seeds | episodes | queries (mean +- std) | / DAgger's | worst mean-curve "
           "episode | expert share episode 0 / 40-49 / last 10 | cumulative reward | goal met "
@@ -69,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for i, d in enumerate(args.dirs):
         label = args.label[i] if i < len(args.label) else d.name
-        for row in goal_rows(load(d), label, args.seeds):
+        for row in goal_rows(load(d), label, args.seeds, args.dagger_queries):
             print(row)
     return 0
 
