@@ -50,7 +50,9 @@ def goal_rows(configs: dict[str, Config], label: str, seeds: int | None,
         mid = share[40:50]
         mid_s = f"{sum(mid) / len(mid):.1%}" if mid else "n/a"
         q_rel = f"{q / dq:.1%}" if not math.isnan(dq) else "n/a"
-        goal = (not math.isnan(dq) and q / dq <= 0.25, worst >= 2 * expert_ep, last10 <= 0.10)
+        # (a tolerance for the float sums: 750 of 7500 steps is the bound itself)
+        eps = 1e-9
+        goal = (not math.isnan(dq) and q / dq <= 0.25 + eps, worst >= 2 * expert_ep, last10 <= 0.10 + eps)
         rows.append(f"| {label} | {name} | {len(c.runs)} | {full} | {q:.0f} +- {q_sd:.0f} | {q_rel} | "
                     f"{worst:.2f} ({worst / expert_ep:.2f}x the expert's {expert_ep:.2f}) | "
                     f"{share[0]:.1%} / {mid_s} / {last10:.1%} | "
