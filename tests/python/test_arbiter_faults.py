@@ -9,6 +9,7 @@ checks that the node on DDS behaves as that type does.
 from __future__ import annotations
 
 import subprocess
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -67,6 +68,11 @@ def one_command_per_step(rows, listener: Listener) -> None:
         assert r["commands"] == r["length"] and r["missing_commands"] == 0, r
         assert r["decisions"] == r["length"], r
     steps = sorted((int(r["episode"]), k) for r in rows for k in range(int(r["length"])))
+    # The sim has its commands when it exits; the listener is one more reader, whose executor
+    # may still be behind (a Python thread on a loaded machine): give it time to catch up.
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and len(listener.commands) < len(steps):
+        time.sleep(0.05)
     assert sorted(listener.commands) == steps
     assert set(listener.commands.values()) == {1}
 

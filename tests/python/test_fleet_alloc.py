@@ -60,8 +60,9 @@ class Tap:
 
 
 class DiscoveryMiss(Exception):
-    """A test listener that no writer of the run ever matched (RustDDS / Fast DDS one-sided
-    discovery, see ros_harness.start_nodes): it saw nothing at all, so the run says nothing."""
+    """A run that says nothing: a test listener that no writer of the run ever matched (RustDDS /
+    Fast DDS one-sided discovery, see ros_harness.start_nodes), or two robots' runs that hardly
+    overlapped (one sim's discovery took seconds), so they never competed for the expert."""
 
 
 @pytest.mark.parametrize("priority", ["ucb", "cur", "random"])
@@ -174,6 +175,10 @@ def run_case(tmp_path: Path, priority: str) -> None:
                 raise DiscoveryMiss(f"{r}'s listener saw no Decision")
             spans[r] = (min(st), max(st))
         overlap = min(b for _, b in spans.values()) - max(a for a, _ in spans.values())
+        if deferred_total == 0 and overlap < 0.5:
+            # One sim started (discovery under load) after the other had nearly finished: the
+            # robots never competed, so the case says nothing about sharing; run it again.
+            raise DiscoveryMiss(f"the two robots' runs overlapped only {overlap:.2f} s")
         assert deferred_total > 0, ("one expert for two robots that both need it: some steps wait; "
                                     f"the runs overlapped {overlap:.2f} s")
 
