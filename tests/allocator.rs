@@ -2,6 +2,8 @@
 //! `min_int_steps`; no robot starved under random; an expert that never answers is freed after
 //! `answer_timeout`; the same seed gives the same assignments.
 
+mod common;
+
 use std::time::{Duration, Instant};
 
 use bagger::core::rng::{rng_from_key, uniform};
@@ -508,19 +510,15 @@ mod dds_free_parts {
     use bagger::fleet::allocator_dds::{
         diagnostics, param_specs, summary_lines, AllocatorSettings,
     };
-    use bagger::ros::args::ParamSource;
     use bagger::ros::params::ParamSet;
 
     fn load(overrides: &[(&str, &str)]) -> Result<AllocatorSettings, String> {
-        let sources: Vec<ParamSource> = overrides
-            .iter()
-            .map(|(n, v)| ParamSource::Override {
-                name: (*n).into(),
-                value: (*v).into(),
-            })
-            .collect();
-        let p = ParamSet::load(&param_specs(), &sources, "/fleet/bagger_allocator")
-            .map_err(|e| e.to_string())?;
+        let p = ParamSet::load(
+            &param_specs(),
+            &super::common::overrides(overrides),
+            "/fleet/bagger_allocator",
+        )
+        .map_err(|e| e.to_string())?;
         AllocatorSettings::from_params(&p).map_err(|e| e.to_string())
     }
 

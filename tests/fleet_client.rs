@@ -12,7 +12,7 @@ use bagger::fleet::learner_params::load_sources;
 use bagger::msgs::{Command, EpisodeEvent, FleetAck, FleetModel, Header};
 use bagger::record::resume;
 use bagger::ros::arbiter_node::{ArbiterNode, TrainJob};
-use bagger::ros::args::{NodeIdentity, ParamSource};
+use bagger::ros::args::NodeIdentity;
 
 #[derive(Default)]
 struct LOut {
@@ -33,17 +33,12 @@ impl LearnerOutputs for LOut {
 }
 
 fn learner(robots: usize, dir: &Path) -> LearnerNode {
-    let sources: Vec<ParamSource> = [
-        ("obs_dim", "10".to_owned()),
-        ("min_samples", "10".to_owned()),
-        ("robots", robots.to_string()),
-    ]
-    .into_iter()
-    .map(|(n, v)| ParamSource::Override {
-        name: n.into(),
-        value: v,
-    })
-    .collect();
+    let robots = robots.to_string();
+    let sources = common::overrides(&[
+        ("obs_dim", "10"),
+        ("min_samples", "10"),
+        ("robots", &robots),
+    ]);
     let id = NodeIdentity {
         namespace: "/fleet".into(),
         name: "bagger_learner".into(),

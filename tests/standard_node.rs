@@ -13,7 +13,6 @@ use bagger::msgs::{EpisodeEvent, Header, Source};
 use bagger::record::read_queries;
 use bagger::ros::arbiter_node::ArbiterNode;
 use bagger::ros::arbiter_params::{param_specs, Settings};
-use bagger::ros::args::ParamSource;
 use bagger::ros::params::ParamSet;
 use bagger::ros::standard_io::AdapterError;
 use bagger::ros::standard_node::StandardFront;
@@ -276,14 +275,7 @@ fn the_episode_topic_still_frames_episodes() {
 #[test]
 fn bad_standard_parameters_are_refused_naming_them() {
     let refused = |o: &[(&str, &str)]| {
-        let sources: Vec<ParamSource> = o
-            .iter()
-            .map(|(n, v)| ParamSource::Override {
-                name: (*n).into(),
-                value: (*v).into(),
-            })
-            .collect();
-        let p = ParamSet::load(&param_specs(), &sources, "/bagger_arbiter");
+        let p = ParamSet::load(&param_specs(), &common::overrides(o), "/bagger_arbiter");
         match p.map_err(|e| e.to_string()).and_then(|p| {
             Settings::from_params(&p)
                 .map(|_| ())

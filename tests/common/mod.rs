@@ -71,15 +71,19 @@ impl Outputs for Captured {
     }
 }
 
-pub fn settings(overrides: &[(&str, &str)]) -> Settings {
-    let sources: Vec<ParamSource> = overrides
+/// `-p name:=value` overrides, as the command line gives them.
+pub fn overrides(pairs: &[(&str, &str)]) -> Vec<ParamSource> {
+    pairs
         .iter()
         .map(|(n, v)| ParamSource::Override {
             name: (*n).into(),
             value: (*v).into(),
         })
-        .collect();
-    let p = ParamSet::load(&param_specs(), &sources, "/bagger_arbiter").unwrap();
+        .collect()
+}
+
+pub fn settings(pairs: &[(&str, &str)]) -> Settings {
+    let p = ParamSet::load(&param_specs(), &overrides(pairs), "/bagger_arbiter").unwrap();
     Settings::from_params(&p).unwrap()
 }
 
