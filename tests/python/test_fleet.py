@@ -170,6 +170,18 @@ def write_robot(d: Path, episodes: list[dict[str, float]], arbiter_lines: list[s
     (d / "arbiter.log").write_text("\n".join(arbiter_lines) + "\n")
 
 
+def test_a_run_cut_short_exits_nonzero(tmp_path: Path) -> None:
+    """--timeout stops the sims before their 200 episodes: the report says which robots did not
+    finish and fleet.sh exits 1 (it exited 0: the report's status was lost behind `| tee`)."""
+    why = can_make_namespaces()
+    if why:
+        pytest.skip(why)
+    r = run_fleet(tmp_path / "short", "--robots", "2", "--episodes", "200", "--independent", "--timeout", "4")
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "fleet: 2 robot(s) did not finish 200 episodes" in r.stderr, r.stderr
+    assert still_running(tmp_path / "short") == [], r.stdout
+
+
 def test_report_counts_successes_rohe_and_idle_steps(tmp_path: Path) -> None:
     line = ("[2026-12-15T13:23:58Z INFO  bagger::ros::arbiter_node] episode    {}  return     -3.02  "
             "steps    50  queries {}  idle {}  model v1")
