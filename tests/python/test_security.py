@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import os
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -184,13 +185,23 @@ def test_a_rogue_changes_nothing_in_the_secure_loop(secure_ready, tmp_path: Path
     clean = _demo(tmp_path / "clean", "--secure", *mode)
     assert clean.returncode == 0, clean.stdout[-3000:] + clean.stderr[-3000:]
 
-    rogue = Rogue()
-    try:
-        # The sim waits for the rogue's observation reader too: every step is attacked.
-        attacked = _demo(tmp_path / "attacked", "--secure", *mode, "--sim-subscribers", str(readers))
-    finally:
-        rogue.close()
-    out = tmp_path / "attacked"
+    for attempt in (1, 2):
+        rogue = Rogue()
+        out = tmp_path / f"attacked{attempt}"
+        try:
+            # The sim waits for the rogue's observation reader too: every step is attacked.
+            attacked = _demo(out, "--secure", *mode, "--sim-subscribers", str(readers))
+        finally:
+            rogue.close()
+        # The arbiter refused none of the rogue's expert/command samples: none reached it, its
+        # participant never matched the rogue's writer (one-sided RustDDS / Fast DDS discovery,
+        # ros_harness.start_nodes; seen once in a fresh-clone run, the sim refusing all 1800 of
+        # the rogue's commands meanwhile). Such a run says nothing about pinning: run it again.
+        if attempt == 1 and attacked.returncode == 0 and rogue.pinning_refused == 0:
+            print("[test_security] LAST RESORT: the arbiter saw none of the rogue's samples; "
+                  "running the attacked loop again", file=sys.stderr)
+            continue
+        break
     assert attacked.returncode == 0, attacked.stdout[-3000:] + attacked.stderr[-3000:]
     sim_log = (out / "sim.log").read_text()
     refused_line = [ln for ln in sim_log.splitlines() if "unauthenticated commands refused" in ln]
