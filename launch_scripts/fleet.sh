@@ -36,6 +36,10 @@ Options:
   -h, --help              show this help
 
 Arguments after `--` are added to every arbiter's --ros-args (e.g. -- -p tau:=0.1).
+
+Exit status: 0 every robot finished its episodes; 1 a robot did not finish (a node failed,
+or --timeout stopped the run) or set-up is missing; 2 a bad option (or --engine zenoh);
+130 interrupted (Ctrl-C or SIGTERM; the summary of the finished episodes is still printed).
 EOF
 }
 
