@@ -4,6 +4,10 @@
 //!   subscribes to (`observation`, `expert/command`) and answers each observation at once on
 //!   `relay/command` (with the expert's latest command): one DDS hop on the arbiter's stack
 //!   (ros2-client, the same tokio runtime and select loop), the floor the arbiter is held to.
+//! - `latency_probe relay relay2/command`: the same relay on another output topic (a second
+//!   process, `RELAY2=1` in run.sh): the control. Two identical processes that do no work
+//!   still miss different deadlines on a shared machine; how many the second misses that the
+//!   first does not is the floor of the arbiter's "missed by the arbiter only" count.
 //! - `latency_probe probe SECONDS RATE`: the measuring node. It trains the arbiter's model with
 //!   one short episode, then publishes an observation and the expert's command at RATE Hz for
 //!   SECONDS, and times each step from the observation's publication to the receipt of the
@@ -42,14 +46,16 @@ fn main() -> anyhow::Result<()> {
         .enable_all()
         .build()?;
     let r = match args.first().map(String::as_str) {
-        Some("relay") => rt.block_on(relay()),
+        Some("relay") => rt.block_on(relay(args.get(1).map_or("relay/command", String::as_str))),
         Some("probe") => {
             let seconds: f64 = args.get(1).map_or(Ok(10.0), |s| s.parse())?;
             let rate: f64 = args.get(2).map_or(Ok(500.0), |s| s.parse())?;
             let extra: Vec<String> = args.iter().skip(3).cloned().collect();
             rt.block_on(probe(seconds, rate, &extra))
         }
-        _ => bail!("usage: latency_probe relay | probe SECONDS RATE [--py-relay]"),
+        _ => bail!(
+            "usage: latency_probe relay [OUT_TOPIC] | probe SECONDS RATE [--py-relay] [--relay2] [--layout=L]"
+        ),
     };
     rt.shutdown_timeout(Duration::from_millis(500));
     r
@@ -61,9 +67,16 @@ fn identity(name: &str) -> anyhow::Result<NodeIdentity> {
 }
 
 /// The relay: see the module docs.
-async fn relay() -> anyhow::Result<()> {
+async fn relay(out_topic: &str) -> anyhow::Result<()> {
     init_logging(None);
-    let id = identity("latency_relay")?;
+    let name = match out_topic {
+        "relay/command" => "latency_relay".to_owned(),
+        other => format!(
+            "latency_{}",
+            other.replace(['/', '-'], "_").trim_end_matches("_command")
+        ),
+    };
+    let id = identity(&name)?;
     let (_ctx, mut node) = open_node(&id, NodeOptions::new())?;
     let n = &mut node;
     let (_, obs) = subscription::<Observation>(
@@ -80,13 +93,7 @@ async fn relay() -> anyhow::Result<()> {
         "expert/command",
         qos::reliable(qos::COMMAND_DEPTH),
     )?;
-    let (_, out) = publisher::<Command>(
-        n,
-        &id,
-        &[],
-        "relay/command",
-        qos::reliable(qos::COMMAND_DEPTH),
-    )?;
+    let (_, out) = publisher::<Command>(n, &id, &[], out_topic, qos::reliable(qos::COMMAND_DEPTH))?;
     let spinner = Spinner::start(&mut node)?;
     let relayed = relay_loop(&obs, &expert, &out).await;
     log::info!("relayed {relayed} commands");
@@ -248,6 +255,7 @@ fn missed(x: &Option<f64>, period_ms: f64) -> bool {
 async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> {
     init_logging(None);
     let py_relay = extra.iter().any(|a| a == "--py-relay");
+    let relay2 = extra.iter().any(|a| a == "--relay2");
     let layout = extra
         .iter()
         .find_map(|a| a.strip_prefix("--layout="))
@@ -265,6 +273,8 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
         subscription::<Command>(n, &id, &[], "relay/command", qos::reliable(depth))?;
     let (_, py_sub) =
         subscription::<Command>(n, &id, &[], "relay_py/command", qos::reliable(depth))?;
+    let (_, relay2_sub) =
+        subscription::<Command>(n, &id, &[], "relay2/command", qos::reliable(depth))?;
     let (_, status_sub) =
         subscription::<ArbiterStatus>(n, &id, &[], "arbiter/status", qos::latched())?;
     let (_, diag_sub) =
@@ -272,13 +282,15 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
     let spinner = Spinner::start(&mut node)?;
 
     // Everyone discovered and matched: the arbiter, the relay(s), the novice (topic layout).
-    let want_obs_readers = 2 + usize::from(layout == "topic") + usize::from(py_relay);
+    let want_obs_readers =
+        2 + usize::from(layout == "topic") + usize::from(py_relay) + usize::from(relay2);
     let t0 = Instant::now();
     loop {
         let ok = node.subscription_count("/observation") >= want_obs_readers
             && node.publisher_count("/command") >= 1
             && node.publisher_count("/relay/command") >= 1
-            && (!py_relay || node.publisher_count("/relay_py/command") >= 1);
+            && (!py_relay || node.publisher_count("/relay_py/command") >= 1)
+            && (!relay2 || node.publisher_count("/relay2/command") >= 1);
         if ok {
             break;
         }
@@ -380,6 +392,7 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
     let mut arb_rx_dds = vec![0i64; steps];
     let mut relay_rx_dds = vec![0i64; steps];
     let mut py_rx = vec![0u64; steps];
+    let mut relay2_rx = vec![0u64; steps];
     let mut last_diag: Option<DiagnosticArray> = None;
     // when each /diagnostics arrived (the arbiter publishes it once a second)
     let mut diag_rx: Vec<u64> = Vec::new();
@@ -390,6 +403,8 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
         tokio::pin!(rel);
         let py = py_sub.async_stream();
         tokio::pin!(py);
+        let rel2 = relay2_sub.async_stream();
+        tokio::pin!(rel2);
         let diag = diag_sub.async_stream();
         tokio::pin!(diag);
         let run_end = base + period.mul_f64(steps as f64) + Duration::from_millis(10);
@@ -426,6 +441,7 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
                     mark_dds(&mut relay_rx_dds, &c, &i);
                 }
                 Some(Ok((c, _))) = py.next() => mark(&mut py_rx, &c),
+                Some(Ok((c, _))) = rel2.next() => mark(&mut relay2_rx, &c),
                 Some(Ok((d, _))) = diag.next() => {
                     diag_rx.push(base.elapsed().as_nanos() as u64);
                     if Instant::now() >= diag_after {
@@ -476,6 +492,15 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
             period_ms,
         ),
     ];
+    let relay2_lat = latencies(&sent, &relay2_rx);
+    if relay2 {
+        rows.push(stats(
+            "Rust relay 2 (control)",
+            &relay2_lat,
+            late_ms,
+            period_ms,
+        ));
+    }
     if py_relay {
         rows.push(stats(
             "rclpy relay",
@@ -516,6 +541,27 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
     println!(
         "deadlines (one period) missed by the arbiter and not by the relay: {only_arb}; by the relay and not by the arbiter: {only_relay}"
     );
+    if relay2 {
+        // The control: two identical relays, one-sided misses between them (the floor of the
+        // count above on this machine, in this run), and the arbiter against the second relay.
+        let one_sided = |a: &[Option<f64>], b: &[Option<f64>]| {
+            a.iter()
+                .zip(b)
+                .filter(|(x, y)| missed(x, period_ms) && !missed(y, period_ms))
+                .count()
+        };
+        println!(
+            "control: missed by relay 2 and not by the relay: {}; by the relay and not by relay 2: {}; by the arbiter and not by relay 2: {}; by the arbiter and by neither relay: {}",
+            one_sided(&relay2_lat, &relay_lat),
+            one_sided(&relay_lat, &relay2_lat),
+            one_sided(&arb_lat, &relay2_lat),
+            (0..steps)
+                .filter(|&k| missed(&arb_lat[k], period_ms)
+                    && !missed(&relay_lat[k], period_ms)
+                    && !missed(&relay2_lat[k], period_ms))
+                .count()
+        );
+    }
     // On those steps: how late the relay was (a shared stall puts it near the period too).
     let mut near: Vec<f64> = arb_lat
         .iter()
@@ -636,7 +682,7 @@ async fn probe(seconds: f64, rate: f64, extra: &[String]) -> anyhow::Result<()> 
         r.late + r.too_late + r.lost,
         a.late + a.too_late + a.lost
     );
-    drop((arb_sub, relay_sub, py_sub, diag_sub, ep_pub));
+    drop((arb_sub, relay_sub, py_sub, relay2_sub, diag_sub, ep_pub));
     spinner.stop(node).await;
     Ok(())
 }

@@ -13,6 +13,9 @@
 #                      node -> novice/command -> arbiter)
 #   LAYOUT=in_process  the arbiter runs the novice policy itself (`-p novice:=in_process`)
 #   PY_RELAY=1         also the plain rclpy relay (benches/latency/relay.py) as a third row
+#   RELAY2=1           also a second, identical Rust relay (on relay2/command) as a control: the
+#                      probe prints a `control:` line with the one-sided misses between the two
+#                      relays (the floor of "missed by the arbiter only" on this machine, this run)
 #   RT=1               every node of the bench (arbiter, novice, relays, probe) under SCHED_FIFO
 #                      priority 20 (`chrt -f 20`), as a real-time deployment would run them: on a
 #                      loaded machine it measures the nodes rather than the other processes
@@ -78,6 +81,11 @@ fi
 "${RUN[@]}" "$PROBE" relay > "$LOGS/relay.log" 2>&1 &
 PIDS+=($!)
 PROBE_ARGS=(--layout="$LAYOUT")
+if [[ "${RELAY2:-0}" == 1 ]]; then
+    "${RUN[@]}" "$PROBE" relay relay2/command > "$LOGS/relay2.log" 2>&1 &
+    PIDS+=($!)
+    PROBE_ARGS+=(--relay2)
+fi
 if [[ "${PY_RELAY:-0}" == 1 ]]; then
     "${RUN[@]}" "$PY" "$ROOT/benches/latency/relay.py" relay_py/command > "$LOGS/relay_py.log" 2>&1 &
     PIDS+=($!)
