@@ -1,0 +1,250 @@
+"""Pusher expert: whole-episode planning over controllers, in the expert's own copy of the task.
+
+At an episode's first step the observation gives the full state (the arm's joints and
+velocities, the object's and the goal's positions; the object and the goal are at rest, and
+the reset's mj_forward leaves no lag between the observed bodies and the physics). The planner
+sets that state on its own copy of the task (pusher_v5.xml, the same physics) and rolls each
+candidate controller out to the episode's end: candidates are the scripted experts
+(`pusher_jacobian`'s inner corner, `pusher_knuckle`'s knuckle) under a few settings of their
+approach and joint loop. Candidates are tried in a fixed order; the first whose rollout ends
+within `accept` of the goal with no safety event (no joint past its stop, no arm-table or
+arm-arm contact, the object on the table: the task's own checker, every step) is taken, else
+the safe one that ends nearest the goal. A rollout is cut short at its first safety event, and
+once the goal is out of reach in the time left (`v_cut`); a cut rollout is chosen only if no
+rollout is complete and safe (a safe cut one before an unsafe one).
+
+Executing: while the observation equals the plan's (within `match_tol`), the planned torque of
+the step is sent (it is what the chosen controller would compute there: the same controller in
+the same state). Once the observation leaves the plan (a novice acted, or the state is not the
+one planned), the chosen controller runs closed-loop from its own internal state at that step
+(kept from the rollout), as the scripted expert would, for the rest of the episode.
+
+Cost: each rollout costs as much as running its controller for the episode's remaining steps
+(11 ms a step for the scripted ones), the first candidate is taken on most seeds, and tracking
+the plan costs a comparison; measured in docs/RESULTS.md ("A whole-episode planner").
+`BAGGER_PUSHER_EXPERT` selects the task's expert: `plan` (this) or `jacobian` (the old one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import mujoco
+import numpy as np
+
+from ..tasks.pusher import Pusher
+from .pusher_jacobian import PusherJacobian
+from .pusher_knuckle import PusherKnuckle
+
+ARM = 7
+
+
+class _Controller(Protocol):
+    name: str
+
+    def reset(self) -> None: ...
+
+    def act(self, observation: np.ndarray) -> np.ndarray: ...
+
+
+# Candidates in the order they are tried: (label, factory). Tuned on seeds 2000 and up.
+CANDIDATES: list[tuple[str, Callable[[], _Controller]]] = [
+    ("corner", lambda: PusherJacobian()),
+    ("corner_w13_s8", lambda: PusherJacobian(omega=13.0, s=0.008)),
+    ("knuckle", lambda: PusherKnuckle()),
+]
+
+# Attributes of a controller that are its model copy or scratch space, not its state.
+_NOT_STATE = {"_model", "_data", "_mass"}
+
+
+def _snapshot(ctrl: object) -> dict[str, Any]:
+    """The controller's internal state (its private attributes but the model and scratch)."""
+    out: dict[str, Any] = {}
+    for k, v in vars(ctrl).items():
+        if k.startswith("_") and k not in _NOT_STATE:
+            out[k] = v.copy() if isinstance(v, np.ndarray) else v
+    return out
+
+
+def _restore(ctrl: object, snap: dict[str, Any]) -> None:
+    for k, v in snap.items():
+        setattr(ctrl, k, v.copy() if isinstance(v, np.ndarray) else v)
+
+
+@dataclass
+class Rollout:
+    """One candidate's rollout from the planned state."""
+
+    label: str
+    observations: list[np.ndarray]  # the observation each planned action answers
+    actions: list[np.ndarray]
+    states: list[dict[str, Any]]  # the controller's state before each action, and after the last
+    final_distance: float
+    unsafe_step: int | None  # the first step with a safety event (the rollout stops there)
+    cut_step: int | None = None  # cut short here: the goal out of reach in the time left
+
+
+@dataclass
+class PusherPlan:
+    accept: float = 0.04  # take the first candidate ending this near the goal (m)
+    match_tol: float = 1e-7  # the observation is the plan's while within this (max abs)
+    # A rollout is cut short once the object is farther from the goal than the success radius
+    # plus this speed times the time left: faster than any push measured (the mocap knuckle's
+    # 0.087 m/s at its deepest, docs/RESULTS.md "Pusher"), so no rollout cut could have ended
+    # within the radius.
+    v_cut: float = 0.12
+    candidates: list[tuple[str, Callable[[], _Controller]]] = field(default_factory=lambda: list(CANDIDATES))
+    name: str = "pusher_plan"
+
+    def __post_init__(self) -> None:
+        self._sim = Pusher()
+        self._ctrls: list[_Controller] = [f() for _, f in self.candidates]
+        m, d = self._sim.model, self._sim.data
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_forward(m, d)
+        self._obj0 = d.xpos[m.body("object").id].copy()
+        self._goal0 = d.xpos[m.body("goal").id].copy()
+        self.reset()
+
+    def reset(self) -> None:
+        self._plan: Rollout | None = None
+        self._chosen: _Controller | None = None
+        self._chosen_index = 0
+        self._t = 0
+        self._tracking = False
+        self.rollouts: list[Rollout] = []
+
+    def _set_state(self, obs: np.ndarray) -> None:
+        """The task's state at an episode's start from its observation (object, goal at rest)."""
+        m, d = self._sim.model, self._sim.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[:ARM] = obs[:ARM]
+        d.qvel[:ARM] = obs[ARM:2 * ARM]
+        # The slides: obj_slidey, obj_slidex, then the goal's likewise.
+        obj, goal = obs[17:20], obs[20:23]
+        d.qpos[ARM] = obj[1] - self._obj0[1]
+        d.qpos[ARM + 1] = obj[0] - self._obj0[0]
+        d.qpos[ARM + 2] = goal[1] - self._goal0[1]
+        d.qpos[ARM + 3] = goal[0] - self._goal0[0]
+        mujoco.mj_forward(m, d)
+
+    def _rollout(self, label: str, ctrl: _Controller, obs0: np.ndarray, steps: int) -> Rollout:
+        self._set_state(obs0)
+        ctrl.reset()
+        obs = self._sim.observe()
+        observations, actions, states = [], [], []
+        unsafe: int | None = None
+        cut: int | None = None
+        radius, dt = self._sim.success_radius, self._sim.dt
+        for t in range(steps):
+            states.append(_snapshot(ctrl))
+            observations.append(obs)
+            a = np.asarray(ctrl.act(obs), dtype=np.float64)
+            actions.append(a)
+            obs = self._sim.step(a).observation
+            if self._sim.safety().unsafe:
+                unsafe = t
+                break
+            if t % 10 == 9 and self._sim.distance() > radius + self.v_cut * dt * (steps - 1 - t):
+                cut = t
+                break
+        states.append(_snapshot(ctrl))
+        return Rollout(label, observations, actions, states, self._sim.distance(), unsafe, cut)
+
+    def plan(self, obs0: np.ndarray, steps: int | None = None) -> Rollout:
+        """Roll the candidates out from obs0 (an episode's first observation); the chosen one."""
+        n = self._sim.max_steps if steps is None else steps
+        self.rollouts = []
+        for i, (label, _) in enumerate(self.candidates):
+            r = self._rollout(label, self._ctrls[i], obs0, n)
+            self.rollouts.append(r)
+            if r.unsafe_step is None and r.cut_step is None and r.final_distance < self.accept:
+                break
+
+        def rank(i: int) -> tuple[int, float]:
+            r = self.rollouts[i]
+            kind = 2 if r.unsafe_step is not None else 1 if r.cut_step is not None else 0
+            return kind, r.final_distance
+
+        i = min(range(len(self.rollouts)), key=rank)
+        self._chosen_index = i
+        self._chosen = self._ctrls[i]
+        self._plan = self.rollouts[i]
+        return self._plan
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        o = np.asarray(observation, dtype=np.float64)
+        if self._plan is None:
+            self.plan(o)
+        assert self._plan is not None and self._chosen is not None
+        t = self._t
+        self._t += 1
+        plan = self._plan
+        on_plan = (not self._tracking and t < len(plan.actions)
+                   and float(np.max(np.abs(o - plan.observations[t]))) <= self.match_tol)
+        if on_plan:
+            return plan.actions[t].copy()
+        if not self._tracking:
+            # Off the plan: the chosen controller from its own state at this step, closed-loop.
+            self._tracking = True
+            _restore(self._chosen, plan.states[min(t, len(plan.actions))])
+        return np.asarray(self._chosen.act(o), dtype=np.float64)
+
+
+ENV = "BAGGER_PUSHER_EXPERT"
+VARIANTS = ("plan", "jacobian")
+DEFAULT_VARIANT = "plan"
+
+
+def make(variant: str | None = None) -> _Controller:
+    """The Pusher expert `variant` (or $BAGGER_PUSHER_EXPERT, else DEFAULT_VARIANT)."""
+    v = variant if variant is not None else os.environ.get(ENV, DEFAULT_VARIANT)
+    if v == "plan":
+        return PusherPlan()
+    if v == "jacobian":
+        return PusherJacobian()
+    raise ValueError(f"{ENV}={v!r}: expected one of {', '.join(VARIANTS)}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Score the planner (or each candidate alone, --each) over seeds: `success S of N` last."""
+    from ..tasks import step_safety
+
+    p = argparse.ArgumentParser(description="score the planning Pusher expert over seeds")
+    p.add_argument("--first-seed", type=int, default=2000)
+    p.add_argument("--seeds", type=int, default=10)
+    args = p.parse_args(argv)
+    task, expert = Pusher(), PusherPlan()
+    rets, dists, unsafe, steps, t0 = [], [], 0, 0, time.perf_counter()
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        obs = task.reset(seed)
+        expert.reset()
+        d0, ret, events, ts = task.distance(), 0.0, 0, time.perf_counter()
+        for _ in range(task.max_steps):
+            res = task.step(expert.act(obs))
+            obs, ret, steps = res.observation, ret + res.reward, steps + 1
+            events += step_safety(task, res).unsafe
+        dists.append(task.distance())
+        rets.append(ret)
+        unsafe += events > 0
+        tried = " ".join(f"{r.label}:{r.final_distance:.3f}{'!' if r.unsafe_step is not None else ''}"
+                         f"{'~' if r.cut_step is not None else ''}"
+                         for r in expert.rollouts)
+        print(f"seed {seed}: {d0:.3f} -> {dists[-1]:.3f} m, return {ret:.2f}, safety-event steps {events}, "
+              f"tracked {not expert._tracking}, {time.perf_counter() - ts:.1f} s; tried {tried}", flush=True)
+    r = np.array(rets)
+    print(f"{args.seeds} seeds from {args.first_seed}: return {r.mean():.3f} +- {r.std():.3f}, "
+          f"{1e3 * (time.perf_counter() - t0) / steps:.1f} ms per step, episodes with a safety event {unsafe}")
+    print(f"mean return {r.mean():.3f}")
+    print(f"success {int(np.sum(np.array(dists) < task.success_radius))} of {args.seeds}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

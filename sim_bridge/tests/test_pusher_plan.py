@@ -1,0 +1,101 @@
+"""The whole-episode planning Pusher expert (experts/pusher_plan.py): on fixed tuning seeds it
+picks a candidate that pushes the object home with no safety event, the episode then runs as
+planned, and off the plan it hands over to the chosen controller in the state the plan had."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim_bridge.experts.pusher_jacobian import PusherJacobian
+from sim_bridge.experts.pusher_plan import PusherPlan, make
+from sim_bridge.tasks import Pusher, step_safety
+
+
+def _episode(task: Pusher, expert: PusherPlan, seed: int) -> tuple[float, int]:
+    obs = task.reset(seed)
+    expert.reset()
+    events = 0
+    for _ in range(task.max_steps):
+        res = task.step(expert.act(obs))
+        obs = res.observation
+        events += step_safety(task, res).unsafe
+    return task.distance(), events
+
+
+def test_the_planner_pushes_home_where_the_scripted_expert_does_not() -> None:
+    # Seed 2000 (tuning): the scripted corner expert leaves the object 6.3 cm from the goal;
+    # another candidate gets it within 5 cm. Seed 2001: the scripted expert's own 0.6 cm.
+    task, expert = Pusher(), PusherPlan()
+    for seed in (2000, 2001):
+        dist, events = _episode(task, expert, seed)
+        assert dist < task.success_radius, (seed, dist, [(r.label, r.final_distance) for r in expert.rollouts])
+        assert events == 0, (seed, events)
+        assert not expert._tracking, seed  # the sim ran exactly as planned
+        chosen = expert._plan
+        assert chosen is not None and chosen.unsafe_step is None and chosen.cut_step is None
+        assert len(chosen.actions) == task.max_steps
+        for a in chosen.actions:
+            assert np.all(np.abs(a) <= 2.0 + 1e-12)
+    # Seed 2000 needs more than the first candidate (the scripted corner expert).
+    scripted = PusherJacobian()
+    dist, _ = _episode_scripted(task, scripted, 2000)
+    assert dist > task.success_radius, dist
+
+
+def _episode_scripted(task: Pusher, expert: PusherJacobian, seed: int) -> tuple[float, int]:
+    obs = task.reset(seed)
+    expert.reset()
+    events = 0
+    for _ in range(task.max_steps):
+        res = task.step(expert.act(obs))
+        obs = res.observation
+        events += step_safety(task, res).unsafe
+    return task.distance(), events
+
+
+def test_an_unsafe_or_hopeless_rollout_is_never_chosen_over_a_safe_one() -> None:
+    # Seed 2012 (tuning): the object near the arm's base, which no candidate reaches with the
+    # elbow clear of the table: every rollout is cut (out of reach) or unsafe, and the one
+    # chosen must not be unsafe (the scripted corner expert's rollout is safe there).
+    task, expert = Pusher(), PusherPlan()
+    obs = task.reset(2012)
+    expert.reset()
+    chosen = expert.plan(obs)
+    tried = [(r.label, r.unsafe_step, r.cut_step) for r in expert.rollouts]
+    assert len(expert.rollouts) == len(expert.candidates), tried  # none was accepted
+    assert chosen.unsafe_step is None, tried
+    dist, events = _episode(task, expert, 2012)
+    assert events == 0 and dist > task.success_radius, (dist, events)
+
+
+def test_off_the_plan_the_chosen_controller_takes_over_in_the_plans_state() -> None:
+    # A step the expert did not command (zero torque at step 10) takes the episode off the
+    # plan; from then on the expert answers as the chosen controller run live on the same
+    # observations from the episode's start would.
+    task, expert = Pusher(), PusherPlan()
+    obs = task.reset(2001)
+    expert.reset()
+    seen = []
+    for t in range(20):
+        seen.append(obs)
+        u = expert.act(obs)
+        obs = task.step(np.zeros(7) if t == 10 else u).observation
+    assert expert._tracking
+    live = expert.candidates[expert._chosen_index][1]()
+    live.reset()
+    ours, theirs = [], []
+    for t in range(30):
+        if t >= 20:
+            seen.append(obs)
+            u = expert.act(obs)
+            ours.append(u)
+            obs = task.step(u).observation
+        v = live.act(seen[t])
+        if t >= 20:
+            theirs.append(v)
+    np.testing.assert_allclose(np.array(ours), np.array(theirs), atol=1e-9)
+
+
+def test_the_variant_is_selectable() -> None:
+    assert isinstance(make("jacobian"), PusherJacobian)
+    assert isinstance(make("plan"), PusherPlan)
