@@ -55,7 +55,12 @@ class _Controller(Protocol):
 # Candidates in the order they are tried: (label, factory). Tuned on seeds 2000 and up.
 CANDIDATES: list[tuple[str, Callable[[], _Controller]]] = [
     ("corner", lambda: PusherJacobian()),
+    # The fork let tilt (level rows at a fifth of their weight): the arm reaches lower and
+    # farther with the elbow clear; a stiffer joint loop (13 rad/s) and the object 4 mm deeper
+    # in the corner: a faster approach and push.
+    ("tilt_w13_s8", lambda: PusherJacobian(w_rot=0.03, omega=13.0, s=0.008)),
     ("corner_w13_s8", lambda: PusherJacobian(omega=13.0, s=0.008)),
+    ("tilt_w15_s6", lambda: PusherJacobian(w_rot=0.03, omega=15.0, s=0.006)),
     ("knuckle", lambda: PusherKnuckle()),
 ]
 
