@@ -41,11 +41,12 @@ def _float_list(text: str) -> list[float]:
 
 
 def make_expert(task: str):
-    """The task's expert: experts.make_expert, and the Pusher's Jacobian controller."""
+    """The task's expert: experts.make_expert, and the Pusher's (experts/pusher_plan.make:
+    $BAGGER_PUSHER_EXPERT, `jacobian` unless it says `plan`)."""
     if task == "pusher":
-        from .experts.pusher_jacobian import PusherJacobian
+        from .experts.pusher_plan import make as make_pusher
 
-        return PusherJacobian()
+        return make_pusher()
     from .experts import make_expert as make
 
     return make(task)

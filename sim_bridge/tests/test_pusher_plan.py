@@ -75,24 +75,17 @@ def test_off_the_plan_the_chosen_controller_takes_over_in_the_plans_state() -> N
     task, expert = Pusher(), PusherPlan()
     obs = task.reset(2001)
     expert.reset()
-    seen = []
-    for t in range(20):
+    seen, ours = [], []
+    for t in range(30):
         seen.append(obs)
         u = expert.act(obs)
+        ours.append(u)
         obs = task.step(np.zeros(7) if t == 10 else u).observation
-    assert expert._tracking
+        assert expert._tracking == (t > 10), t
     live = expert.candidates[expert._chosen_index][1]()
     live.reset()
-    ours, theirs = [], []
-    for t in range(30):
-        if t >= 20:
-            seen.append(obs)
-            u = expert.act(obs)
-            ours.append(u)
-            obs = task.step(u).observation
-        v = live.act(seen[t])
-        if t >= 20:
-            theirs.append(v)
+    theirs = [live.act(o) for o in seen]
+    # From the step after the perturbation on (the first answer off the plan), and before it.
     np.testing.assert_allclose(np.array(ours), np.array(theirs), atol=1e-9)
 
 

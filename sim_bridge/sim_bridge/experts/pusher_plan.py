@@ -10,8 +10,9 @@ approach and joint loop. Candidates are tried in a fixed order; the first whose 
 within `accept` of the goal with no safety event (no joint past its stop, no arm-table or
 arm-arm contact, the object on the table: the task's own checker, every step) is taken, else
 the safe one that ends nearest the goal. A rollout is cut short at its first safety event, and
-once the goal is out of reach in the time left (`v_cut`); a cut rollout is chosen only if no
-rollout is complete and safe (a safe cut one before an unsafe one).
+once the goal is out of reach in the time left (`v_cut`); where no rollout is complete and
+safe, the cut ones are rolled out to the end, nearest first, and the first safe one is taken
+(an unsafe one only where all are).
 
 Executing: while the observation equals the plan's (within `match_tol`), the planned torque of
 the step is sent (it is what the chosen controller would compute there: the same controller in
@@ -22,7 +23,10 @@ one planned), the chosen controller runs closed-loop from its own internal state
 Cost: each rollout costs as much as running its controller for the episode's remaining steps
 (11 ms a step for the scripted ones), the first candidate is taken on most seeds, and tracking
 the plan costs a comparison; measured in docs/RESULTS.md ("A whole-episode planner").
-`BAGGER_PUSHER_EXPERT` selects the task's expert: `plan` (this) or `jacobian` (the old one).
+`BAGGER_PUSHER_EXPERT` selects the task's expert (`python -m sim_bridge eval-expert`, `render`
+and the expert node): `jacobian` (pusher_jacobian, the default) or `plan` (this). Not the
+default: it does not reach issue 13's 90%, and its first step (the planning, 1-9 s) is longer
+than the arbiter's expert timeout in config/pusher.yaml (500 ms).
 """
 
 from __future__ import annotations
@@ -139,7 +143,8 @@ class PusherPlan:
         d.qpos[ARM + 3] = goal[0] - self._goal0[0]
         mujoco.mj_forward(m, d)
 
-    def _rollout(self, label: str, ctrl: _Controller, obs0: np.ndarray, steps: int) -> Rollout:
+    def _rollout(self, label: str, ctrl: _Controller, obs0: np.ndarray, steps: int,
+                 may_cut: bool = True) -> Rollout:
         self._set_state(obs0)
         ctrl.reset()
         obs = self._sim.observe()
@@ -156,7 +161,8 @@ class PusherPlan:
             if self._sim.safety().unsafe:
                 unsafe = t
                 break
-            if t % 10 == 9 and self._sim.distance() > radius + self.v_cut * dt * (steps - 1 - t):
+            if (may_cut and t % 10 == 9 and t < steps - 1
+                    and self._sim.distance() > radius + self.v_cut * dt * (steps - 1 - t)):
                 cut = t
                 break
         states.append(_snapshot(ctrl))
@@ -178,6 +184,14 @@ class PusherPlan:
             return kind, r.final_distance
 
         i = min(range(len(self.rollouts)), key=rank)
+        if rank(i)[0] == 1:
+            # No rollout complete and safe: the cut ones, best first, rolled out to the end
+            # (a cut rollout was safe only as far as it went); the first safe one is taken.
+            for j in sorted((j for j in range(len(self.rollouts)) if rank(j)[0] == 1), key=rank):
+                self.rollouts[j] = self._rollout(self.rollouts[j].label, self._ctrls[j], obs0, n, may_cut=False)
+                if self.rollouts[j].unsafe_step is None:
+                    break
+            i = min(range(len(self.rollouts)), key=rank)
         self._chosen_index = i
         self._chosen = self._ctrls[i]
         self._plan = self.rollouts[i]
@@ -204,7 +218,7 @@ class PusherPlan:
 
 ENV = "BAGGER_PUSHER_EXPERT"
 VARIANTS = ("plan", "jacobian")
-DEFAULT_VARIANT = "plan"
+DEFAULT_VARIANT = "jacobian"
 
 
 def make(variant: str | None = None) -> _Controller:
