@@ -18,7 +18,14 @@ Executing: while the observation equals the plan's (within `match_tol`), the pla
 the step is sent (it is what the chosen controller would compute there: the same controller in
 the same state). Once the observation leaves the plan (a novice acted, or the state is not the
 one planned), the chosen controller runs closed-loop from its own internal state at that step
-(kept from the rollout), as the scripted expert would, for the rest of the episode.
+(kept from the rollout), as the scripted expert would, for the rest of the episode. (A first
+call mid-episode, the object moving, plans as if it were at rest: the next observation is off
+the plan, and the chosen controller takes over.)
+
+Measured (docs/RESULTS.md, "A whole-episode planner"): held-out seeds 1000-1099, 77 of 100
+within 5 cm, no safety event, 26.9 ms a step on average (pusher_jacobian alone: 65, 6 of
+them with a safety event, 11 ms); the misses: 15 objects near the arm's base that no
+candidate reaches safely, 8 pushed short.
 
 Cost: each rollout costs as much as running its controller for the episode's remaining steps
 (11 ms a step for the scripted ones), the first candidate is taken on most seeds, and tracking
