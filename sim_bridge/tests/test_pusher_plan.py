@@ -11,7 +11,7 @@ from sim_bridge.experts.pusher_plan import PusherPlan, make
 from sim_bridge.tasks import Pusher, step_safety
 
 
-def _episode(task: Pusher, expert: PusherPlan, seed: int) -> tuple[float, int]:
+def _episode(task: Pusher, expert: PusherPlan | PusherJacobian, seed: int) -> tuple[float, int]:
     obs = task.reset(seed)
     expert.reset()
     events = 0
@@ -38,19 +38,8 @@ def test_the_planner_pushes_home_where_the_scripted_expert_does_not() -> None:
             assert np.all(np.abs(a) <= 2.0 + 1e-12)
     # Seed 2000 needs more than the first candidate (the scripted corner expert).
     scripted = PusherJacobian()
-    dist, _ = _episode_scripted(task, scripted, 2000)
+    dist, _ = _episode(task, scripted, 2000)
     assert dist > task.success_radius, dist
-
-
-def _episode_scripted(task: Pusher, expert: PusherJacobian, seed: int) -> tuple[float, int]:
-    obs = task.reset(seed)
-    expert.reset()
-    events = 0
-    for _ in range(task.max_steps):
-        res = task.step(expert.act(obs))
-        obs = res.observation
-        events += step_safety(task, res).unsafe
-    return task.distance(), events
 
 
 def test_an_unsafe_or_hopeless_rollout_is_never_chosen_over_a_safe_one() -> None:
