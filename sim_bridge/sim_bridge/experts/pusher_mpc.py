@@ -32,7 +32,6 @@ rollouts predict the sim to within 5% of a step's push (a test pins it). Not the
 from __future__ import annotations
 
 import argparse
-import time
 from dataclasses import dataclass, field
 
 import mujoco
@@ -286,33 +285,14 @@ class PusherMPC:
 
 def main(argv: list[str] | None = None) -> int:
     """Score this expert as eval-expert scores the task's: `success S of N` last."""
-    from ..tasks import Pusher, step_safety
+    from ..tasks import Pusher
+    from .pusher_score import score
 
     p = argparse.ArgumentParser(description="score the experimental MPC Pusher expert over seeds")
     p.add_argument("--first-seed", type=int, default=2000)
     p.add_argument("--seeds", type=int, default=10)
     args = p.parse_args(argv)
-    task, expert = Pusher(), PusherMPC()
-    rets, dists, unsafe, steps, t0 = [], [], 0, 0, time.perf_counter()
-    for seed in range(args.first_seed, args.first_seed + args.seeds):
-        obs = task.reset(seed)
-        expert.reset()
-        d0, ret, events = task.distance(), 0.0, 0
-        for _ in range(task.max_steps):
-            res = task.step(expert.act(obs))
-            obs, ret, steps = res.observation, ret + res.reward, steps + 1
-            events += step_safety(task, res).unsafe
-        dists.append(task.distance())
-        rets.append(ret)
-        unsafe += events > 0
-        print(f"seed {seed}: {d0:.3f} -> {dists[-1]:.3f} m, return {ret:.2f}, steps with a safety event {events}",
-              flush=True)
-    r = np.array(rets)
-    print(f"{args.seeds} seeds from {args.first_seed}: return {r.mean():.3f} +- {r.std():.3f}, "
-          f"{1e3 * (time.perf_counter() - t0) / steps:.1f} ms per step, episodes with a safety event {unsafe}")
-    print(f"mean return {r.mean():.3f}")
-    print(f"success {int(np.sum(np.array(dists) < task.success_radius))} of {args.seeds}")
-    return 0
+    return score(Pusher(), PusherMPC(), args.first_seed, args.seeds)
 
 
 if __name__ == "__main__":

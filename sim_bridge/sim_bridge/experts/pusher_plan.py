@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -240,36 +239,21 @@ def make(variant: str | None = None) -> _Controller:
 
 def main(argv: list[str] | None = None) -> int:
     """Score the planner (or each candidate alone, --each) over seeds: `success S of N` last."""
-    from ..tasks import step_safety
+    from .pusher_score import score
 
     p = argparse.ArgumentParser(description="score the planning Pusher expert over seeds")
     p.add_argument("--first-seed", type=int, default=2000)
     p.add_argument("--seeds", type=int, default=10)
     args = p.parse_args(argv)
-    task, expert = Pusher(), PusherPlan()
-    rets, dists, unsafe, steps, t0 = [], [], 0, 0, time.perf_counter()
-    for seed in range(args.first_seed, args.first_seed + args.seeds):
-        obs = task.reset(seed)
-        expert.reset()
-        d0, ret, events, ts = task.distance(), 0.0, 0, time.perf_counter()
-        for _ in range(task.max_steps):
-            res = task.step(expert.act(obs))
-            obs, ret, steps = res.observation, ret + res.reward, steps + 1
-            events += step_safety(task, res).unsafe
-        dists.append(task.distance())
-        rets.append(ret)
-        unsafe += events > 0
-        tried = " ".join(f"{r.label}:{r.final_distance:.3f}{'!' if r.unsafe_step is not None else ''}"
-                         f"{'~' if r.cut_step is not None else ''}"
-                         for r in expert.rollouts)
-        print(f"seed {seed}: {d0:.3f} -> {dists[-1]:.3f} m, return {ret:.2f}, safety-event steps {events}, "
-              f"tracked {not expert._tracking}, {time.perf_counter() - ts:.1f} s; tried {tried}", flush=True)
-    r = np.array(rets)
-    print(f"{args.seeds} seeds from {args.first_seed}: return {r.mean():.3f} +- {r.std():.3f}, "
-          f"{1e3 * (time.perf_counter() - t0) / steps:.1f} ms per step, episodes with a safety event {unsafe}")
-    print(f"mean return {r.mean():.3f}")
-    print(f"success {int(np.sum(np.array(dists) < task.success_radius))} of {args.seeds}")
-    return 0
+    expert = PusherPlan()
+
+    def tried() -> str:
+        tracked = f"tracked {not expert._tracking}; tried "
+        return tracked + " ".join(
+            f"{r.label}:{r.final_distance:.3f}{'!' if r.unsafe_step is not None else ''}"
+            f"{'~' if r.cut_step is not None else ''}" for r in expert.rollouts)
+
+    return score(Pusher(), expert, args.first_seed, args.seeds, tried)
 
 
 if __name__ == "__main__":
