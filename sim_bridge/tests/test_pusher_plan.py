@@ -42,6 +42,21 @@ def test_the_planner_pushes_home_where_the_scripted_expert_does_not() -> None:
     assert dist > task.success_radius, dist
 
 
+def test_the_half_level_fork_pushes_home_an_object_near_the_arms_base() -> None:
+    # Seed 2046 (tuning): the object 0.46 m from the shoulder in the plane. Every earlier
+    # candidate is cut or unsafe there (the level fork does not get behind it, the tilted one
+    # puts the forearm on the table); the fork half as level (w_rot 0.06) pushes it home safely.
+    task, expert = Pusher(), PusherPlan()
+    dist, events = _episode(task, expert, 2046)
+    tried = [(r.label, round(r.final_distance, 3), r.unsafe_step, r.cut_step) for r in expert.rollouts]
+    chosen = expert._plan
+    assert chosen is not None and chosen.label == "tilt6_w13_s6", tried
+    assert dist < task.success_radius and events == 0, (dist, events, tried)
+    assert chosen.unsafe_step is None and chosen.cut_step is None and not expert._tracking
+    # The earlier candidates' best there is far from the goal.
+    assert min(r.final_distance for r in expert.rollouts[:-1]) > 0.2, tried
+
+
 def test_an_unsafe_or_hopeless_rollout_is_never_chosen_over_a_safe_one() -> None:
     # Seed 2012 (tuning): the object near the arm's base, which no candidate reaches with the
     # elbow clear of the table: every rollout is cut (out of reach) or unsafe, and the one

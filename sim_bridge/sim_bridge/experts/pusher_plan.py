@@ -72,6 +72,10 @@ CANDIDATES: list[tuple[str, Callable[[], _Controller]]] = [
     ("corner_w13_s8", lambda: PusherJacobian(omega=13.0, s=0.008)),
     ("tilt_w15_s6", lambda: PusherJacobian(w_rot=0.03, omega=15.0, s=0.006)),
     ("knuckle", lambda: PusherKnuckle()),
+    # The fork half as level (w_rot 0.06: between the level 0.15 and the tilted 0.03), stiffer
+    # and 6 mm deeper: reaches some objects near the arm's base with the forearm clear of the
+    # table, where the level fork does not get behind them and the tilted one hits the table.
+    ("tilt6_w13_s6", lambda: PusherJacobian(w_rot=0.06, omega=13.0, s=0.006)),
 ]
 
 # Attributes of a controller that are its model copy or scratch space, not its state.

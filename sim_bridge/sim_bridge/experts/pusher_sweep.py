@@ -30,16 +30,17 @@ class PusherProng(PusherJacobian):
     r_corner: float | None = None
     w_fr: float = 0.0  # weight of the forearm roll capsule's clearance over the table in the IK
     fr_min: float = -0.29  # its lowest end's lowest height (m): table -0.325, radius 0.02
+    prong: bool = True  # False: the corner from the start (pusher_jacobian with sync_max)
     sync_max: float | None = None  # on the way, the joint loop's largest error (rad); None: as is
 
     def __post_init__(self) -> None:
         super().__post_init__()
         self._fr = self._model.body("r_forearm_roll_link").id
-        self._as_corner = False
+        self._as_corner = not self.prong
 
     def reset(self) -> None:
         super().reset()
-        self._as_corner = False
+        self._as_corner = not self.prong
 
     def _residual(self, q: np.ndarray, corner: np.ndarray, target: np.ndarray, r_des: np.ndarray) -> np.ndarray:
         res = super()._residual(q, corner, target, r_des)
