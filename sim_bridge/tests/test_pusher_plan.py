@@ -57,6 +57,22 @@ def test_the_half_level_fork_pushes_home_an_object_near_the_arms_base() -> None:
     assert min(r.final_distance for r in expert.rollouts[:-1]) > 0.2, tried
 
 
+def test_the_joints_moved_together_reach_an_object_near_the_arms_base() -> None:
+    # Seed 2022 (tuning): the object 0.43 m from the shoulder in the plane, where no other
+    # candidate moves it (cut or unsafe). The fork at w_rot 0.045 with the joints moved together
+    # on the way (sync_max 0.5) pushes it home safely; the same without the synchronisation does
+    # not (the saturated pan lags and the rollout is unsafe or short).
+    task, expert = Pusher(), PusherPlan()
+    dist, events = _episode(task, expert, 2022)
+    tried = [(r.label, round(r.final_distance, 3), r.unsafe_step, r.cut_step) for r in expert.rollouts]
+    chosen = expert._plan
+    assert chosen is not None and chosen.label == "sync_t45_w13_s6", tried
+    assert dist < task.success_radius and events == 0, (dist, events, tried)
+    assert chosen.unsafe_step is None and chosen.cut_step is None and not expert._tracking
+    unsynced = expert._rollout("unsynced", PusherJacobian(w_rot=0.045, omega=13.0, s=0.006), task.reset(2022), 100)
+    assert unsynced.unsafe_step is not None or unsynced.final_distance > task.success_radius, unsynced.final_distance
+
+
 def test_an_unsafe_or_hopeless_rollout_is_never_chosen_over_a_safe_one() -> None:
     # Seed 2012 (tuning): the object near the arm's base, which no candidate reaches with the
     # elbow clear of the table: every rollout is cut (out of reach) or unsafe, and the one

@@ -50,6 +50,7 @@ import numpy as np
 from ..tasks.pusher import Pusher
 from .pusher_jacobian import PusherJacobian
 from .pusher_knuckle import PusherKnuckle
+from .pusher_sweep import PusherSynced
 
 ARM = 7
 
@@ -76,6 +77,11 @@ CANDIDATES: list[tuple[str, Callable[[], _Controller]]] = [
     # and 6 mm deeper: reaches some objects near the arm's base with the forearm clear of the
     # table, where the level fork does not get behind them and the tilted one hits the table.
     ("tilt6_w13_s6", lambda: PusherJacobian(w_rot=0.06, omega=13.0, s=0.006)),
+    # The same between (w_rot 0.045) with the joints moved together on the way (the joint loop's
+    # largest error held to `sync_max` rad, all joints scaled alike): the saturated shoulder pan
+    # no longer lags the others into postures with the forearm on the table.
+    ("sync_t45_w13_s6", lambda: PusherSynced(w_rot=0.045, omega=13.0, s=0.006, sync_max=0.5)),
+    ("sync_t45_w12_s6", lambda: PusherSynced(w_rot=0.045, omega=12.0, s=0.006, sync_max=0.3)),
 ]
 
 # Attributes of a controller that are its model copy or scratch space, not its state.

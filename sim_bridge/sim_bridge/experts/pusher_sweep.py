@@ -13,7 +13,25 @@ SHOULDER_XY = np.array([0.0, -0.6])  # the shoulder's pan axis in the plane (pus
 
 
 @dataclass
-class PusherProng(PusherJacobian):
+class PusherSynced(PusherJacobian):
+    """pusher_jacobian with its joints moved together on the way to the object."""
+
+    sync_max: float | None = 0.5  # on the way, the joint loop's largest error (rad); None: as is
+    name: str = "pusher_synced"
+
+    def _command(self, q: np.ndarray, q_des: np.ndarray) -> np.ndarray:
+        # On the way (not pushing): the joints' errors scaled to at most sync_max, all alike, so
+        # that they move together along a line in joint space; the pan, the slowest (its torque
+        # saturated), no longer lags the others into postures that put the forearm on the table.
+        if self.sync_max is None or self._pushing:
+            return q_des
+        e = q_des - q
+        big = float(np.max(np.abs(e)))
+        return q_des if big <= self.sync_max else q + e * (self.sync_max / big)
+
+
+@dataclass
+class PusherProng(PusherSynced):
     """pusher_jacobian's approach, IK and joint loop with one prong's inner side for the corner:
     the prong pushes along its normal (the fork turned 45 degrees off the corner's bisector)."""
 
@@ -23,6 +41,7 @@ class PusherProng(PusherJacobian):
     z_push: float = -0.265
     w_rot: float = 0.03
     starts: int = 20
+    sync_max: float | None = None
     name: str = "pusher_prong"
 
     # Once the object is this far from the shoulder in the plane, pushing, the fork turns to the
@@ -31,7 +50,6 @@ class PusherProng(PusherJacobian):
     w_fr: float = 0.0  # weight of the forearm roll capsule's clearance over the table in the IK
     fr_min: float = -0.29  # its lowest end's lowest height (m): table -0.325, radius 0.02
     prong: bool = True  # False: the corner from the start (pusher_jacobian with sync_max)
-    sync_max: float | None = None  # on the way, the joint loop's largest error (rad); None: as is
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -61,16 +79,6 @@ class PusherProng(PusherJacobian):
         ):
             self._as_corner = True
         return super().act(o)
-
-    def _command(self, q: np.ndarray, q_des: np.ndarray) -> np.ndarray:
-        # On the way (not pushing): the joints' errors scaled to at most sync_max, all alike, so
-        # that they move together along a line in joint space; the pan, the slowest (its torque
-        # saturated), no longer lags the others into postures that put the forearm on the table.
-        if self.sync_max is None or self._pushing:
-            return q_des
-        e = q_des - q
-        big = float(np.max(np.abs(e)))
-        return q_des if big <= self.sync_max else q + e * (self.sync_max / big)
 
     def _frame(self, d: np.ndarray, side: float, face: float) -> np.ndarray:
         if self._as_corner:
