@@ -5,8 +5,9 @@ velocities, the object's and the goal's positions; the object and the goal are a
 the reset's mj_forward leaves no lag between the observed bodies and the physics). The planner
 sets that state on its own copy of the task (pusher_v5.xml, the same physics) and rolls each
 candidate controller out to the episode's end: candidates are the scripted experts
-(`pusher_jacobian`'s inner corner, `pusher_knuckle`'s knuckle) under a few settings of their
-approach and joint loop. Candidates are tried in a fixed order; the first whose rollout ends
+(`pusher_jacobian`'s inner corner, `pusher_knuckle`'s knuckle, `pusher_sweep`'s corner with
+the joints synchronised on the way) under a few settings of their approach and joint loop.
+Candidates are tried in a fixed order; the first whose rollout ends
 within `accept` of the goal with no safety event (no joint past its stop, no arm-table or
 arm-arm contact, the object on the table: the task's own checker, every step) is taken, else
 the safe one that ends nearest the goal. A rollout is cut short at its first safety event, and
@@ -23,9 +24,12 @@ call mid-episode, the object moving, plans as if it were at rest: the next obser
 the plan, and the chosen controller takes over.)
 
 Measured (docs/RESULTS.md, "A whole-episode planner"): held-out seeds 1000-1099, 77 of 100
-within 5 cm, no safety event, 26.9 ms a step on average (pusher_jacobian alone: 65, 6 of
-them with a safety event, 11 ms); the misses: 15 objects near the arm's base that no
-candidate reaches safely, 8 pushed short.
+within 5 cm with the first five candidates, no safety event (pusher_jacobian alone: 65, 6 of
+them with a safety event); with the last three (the fork between level and tilted, two of
+them with the joints moved together on the way) 84 of 100, no safety event, 12.4 ms a step
+on average at a load of about 3 (the five: 9.1 ms on the tuning seeds on the same machine,
+the eight 11.6); the misses: 13 objects near the arm's base that no candidate moves, 3
+pushed short.
 
 Cost: each rollout costs as much as running its controller for the episode's remaining steps
 (11 ms a step for the scripted ones), the first candidate is taken on most seeds, and tracking

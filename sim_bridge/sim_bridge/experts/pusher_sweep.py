@@ -1,5 +1,17 @@
-"""Pusher expert, experimental: the object near the arm's base swept out with a prong's inner
-side, then handed over to the corner expert (experts/pusher_jacobian.py)."""
+"""Pusher experts, experimental, for the objects near the arm's base (docs/RESULTS.md, "A
+whole-episode planner", "Three more candidates").
+
+`PusherSynced`: pusher_jacobian with the joints moved together on the way to the object (the
+joint loop's errors scaled alike to at most `sync_max` rad): the shoulder pan, its torque
+saturated, no longer lags the other joints into postures with the forearm on the table. Two
+of the planner's candidates (experts/pusher_plan.py) are this class.
+
+`PusherProng` and `PusherSweep` (not in the planner; measured, a negative result): one prong's
+inner side as the contact, which gets behind objects near the base that the corner does not
+reach (the arm out along +y, the forearm swung back), but pushes too late and too slowly to
+finish (tuning seeds 2012, 2022, 2063: 15 cm in the episode, 6-10 cm left at best with the
+fork turned to the corner once pushing); handing over to a fresh corner expert once the
+object is out (`PusherSweep`) leaves 16-25 cm: the re-approach costs about 1 s."""
 
 from __future__ import annotations
 
