@@ -122,10 +122,6 @@ class PusherJacobian:
         self._pushing = False
         self._descending = False
 
-    def _frame(self, d: np.ndarray, side: float, face: float) -> np.ndarray:
-        """The fork's orientation that pushes along d (a subclass may push with another contact)."""
-        return fork_frame(d, side, face)
-
     def _command(self, q: np.ndarray, q_des: np.ndarray) -> np.ndarray:
         """The joint loop's target from the IK's solution (a subclass may shape the way there)."""
         return q_des
@@ -186,7 +182,7 @@ class PusherJacobian:
             for face in (1.0, -1.0):
                 for k in range(self.starts):
                     q0 = q if k == 0 else rng.uniform(lo, hi)
-                    qs, cost = self._ik(q0, self._corner(side), target, self._frame(d, side, face), 40)
+                    qs, cost = self._ik(q0, self._corner(side), target, fork_frame(d, side, face), 40)
                     if best is None or cost < best[0]:
                         best = (cost, (side, face), qs)
         assert best is not None
@@ -203,7 +199,7 @@ class PusherJacobian:
             self._start(q, obj, d)
         assert self._choice is not None and self._q_ref is not None
         side, face = self._choice
-        r_des = self._frame(d, side, face)
+        r_des = fork_frame(d, side, face)
         _, r_now = self._fk(q, np.zeros(3))
         # Steer (the corner point off the bisector) only while pushing: the approach point
         # stays put while the fork turns.
