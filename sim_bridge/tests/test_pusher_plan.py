@@ -22,6 +22,19 @@ def _episode(task: Pusher, expert: PusherPlan | PusherJacobian, seed: int) -> tu
     return task.distance(), events
 
 
+def _planned_home(seed: int, label: str) -> tuple[Pusher, PusherPlan]:
+    """One planned episode on `seed`: the candidate `label` is chosen, complete and safe, and the
+    episode runs as planned to within the success radius with no safety event."""
+    task, expert = Pusher(), PusherPlan()
+    dist, events = _episode(task, expert, seed)
+    tried = [(r.label, round(r.final_distance, 3), r.unsafe_step, r.cut_step) for r in expert.rollouts]
+    chosen = expert._plan
+    assert chosen is not None and chosen.label == label, tried
+    assert dist < task.success_radius and events == 0, (dist, events, tried)
+    assert chosen.unsafe_step is None and chosen.cut_step is None and not expert._tracking
+    return task, expert
+
+
 def test_the_planner_pushes_home_where_the_scripted_expert_does_not() -> None:
     # Seed 2000 (tuning): the scripted corner expert leaves the object 6.3 cm from the goal;
     # another candidate gets it within 5 cm. Seed 2001: the scripted expert's own 0.6 cm.
@@ -46,15 +59,9 @@ def test_the_half_level_fork_pushes_home_an_object_near_the_arms_base() -> None:
     # Seed 2046 (tuning): the object 0.46 m from the shoulder in the plane. Every earlier
     # candidate is cut or unsafe there (the level fork does not get behind it, the tilted one
     # puts the forearm on the table); the fork half as level (w_rot 0.06) pushes it home safely.
-    task, expert = Pusher(), PusherPlan()
-    dist, events = _episode(task, expert, 2046)
-    tried = [(r.label, round(r.final_distance, 3), r.unsafe_step, r.cut_step) for r in expert.rollouts]
-    chosen = expert._plan
-    assert chosen is not None and chosen.label == "tilt6_w13_s6", tried
-    assert dist < task.success_radius and events == 0, (dist, events, tried)
-    assert chosen.unsafe_step is None and chosen.cut_step is None and not expert._tracking
+    task, expert = _planned_home(2046, "tilt6_w13_s6")
     # The earlier candidates' best there is far from the goal.
-    assert min(r.final_distance for r in expert.rollouts[:-1]) > 0.2, tried
+    assert min(r.final_distance for r in expert.rollouts[:-1]) > 0.2, [r.label for r in expert.rollouts]
 
 
 def test_the_joints_moved_together_reach_an_object_near_the_arms_base() -> None:
@@ -62,13 +69,7 @@ def test_the_joints_moved_together_reach_an_object_near_the_arms_base() -> None:
     # candidate moves it (cut or unsafe). The fork at w_rot 0.045 with the joints moved together
     # on the way (sync_max 0.5) pushes it home safely; the same without the synchronisation does
     # not (the saturated pan lags and the rollout is unsafe or short).
-    task, expert = Pusher(), PusherPlan()
-    dist, events = _episode(task, expert, 2022)
-    tried = [(r.label, round(r.final_distance, 3), r.unsafe_step, r.cut_step) for r in expert.rollouts]
-    chosen = expert._plan
-    assert chosen is not None and chosen.label == "sync_t45_w13_s6", tried
-    assert dist < task.success_radius and events == 0, (dist, events, tried)
-    assert chosen.unsafe_step is None and chosen.cut_step is None and not expert._tracking
+    task, expert = _planned_home(2022, "sync_t45_w13_s6")
     unsynced = expert._rollout("unsynced", PusherJacobian(w_rot=0.045, omega=13.0, s=0.006), task.reset(2022), 100)
     assert unsynced.unsafe_step is not None or unsynced.final_distance > task.success_radius, unsynced.final_distance
 
