@@ -154,6 +154,14 @@ pub async fn run_novice(opts: NoviceOptions) -> Result<(), RosError> {
     tokio::pin!(ctrl_c);
     loop {
         tokio::select! {
+            // Polled in this order, not at random (tokio's default): a policy update that is
+            // already here is swapped in before an observation that is also waiting is answered.
+            // The arbiter publishes a new policy before the status that lets a lockstep sim start
+            // the next episode, so when this task is scheduled late (a loaded machine) and finds
+            // both, answering the observation first would send a command of the old version,
+            // which the arbiter refuses (novice_version_mismatch: the expert acts and the step
+            // is a query that timing, not the gate, decided).
+            biased;
             _ = &mut ctrl_c => break,
             Some(r) = policy_stream.next() => match r {
                 Ok((u, _)) => match decode_update(&u) {

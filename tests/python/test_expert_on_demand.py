@@ -138,7 +138,9 @@ def test_on_demand_decides_as_stream_and_the_expert_computes_only_what_is_used(t
     assert len(ds) == len(dd) == steps, (len(ds), len(dd), steps)
     for a, b in zip(ds, dd, strict=True):
         assert key(a) == key(b)
-        assert (a.source, a.query, a.model_version) == (b.source, b.query, b.model_version), (key(a), a, b)
+        assert (a.source, a.query, a.model_version) == (b.source, b.query, b.model_version), (
+            f"{key(a)}: stream source {a.source} {a.reason} query {a.query}, "
+            f"on_demand source {b.source} {b.reason} query {b.query}")
         assert same(a.ucb, b.ucb), (key(a), a.ucb, b.ucb)
     needed = sorted(key(d) for d in dd if d.source == Decision.SOURCE_EXPERT or d.query)
     assert sorted(tap_d.commands) == needed, "the expert computed exactly the actions used"

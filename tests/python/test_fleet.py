@@ -140,8 +140,10 @@ def test_ctrl_c_stops_every_process_it_started(tmp_path: Path) -> None:
                          start_new_session=True)
     try:
         deadline = time.monotonic() + 120
-        # Once a robot has finished an episode, everything is up.
-        while time.monotonic() < deadline and not (out / "robot_0" / "metrics.csv").is_file():
+        # Once both robots have finished an episode, everything is up (robot_1 can start later
+        # than robot_0: fleet.sh restarts an arbiter whose expert link matched one way only).
+        robots = [out / f"robot_{i}" / "metrics.csv" for i in range(2)]
+        while time.monotonic() < deadline and not all(m.is_file() for m in robots):
             time.sleep(0.2)
         time.sleep(1.0)
         assert p.poll() is None, p.communicate()[0]
