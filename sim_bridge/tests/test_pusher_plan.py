@@ -8,18 +8,13 @@ import numpy as np
 
 from sim_bridge.experts.pusher_jacobian import PusherJacobian
 from sim_bridge.experts.pusher_plan import PusherPlan, make
-from sim_bridge.tasks import Pusher, step_safety
+from sim_bridge.experts.pusher_score import episode
+from sim_bridge.tasks import Pusher
 
 
 def _episode(task: Pusher, expert: PusherPlan | PusherJacobian, seed: int) -> tuple[float, int]:
-    obs = task.reset(seed)
-    expert.reset()
-    events = 0
-    for _ in range(task.max_steps):
-        res = task.step(expert.act(obs))
-        obs = res.observation
-        events += step_safety(task, res).unsafe
-    return task.distance(), events
+    _, dist, _, events = episode(task, expert, seed)
+    return dist, events
 
 
 def _planned_home(seed: int, label: str) -> tuple[Pusher, PusherPlan]:
@@ -103,7 +98,8 @@ def test_off_the_plan_the_chosen_controller_takes_over_in_the_plans_state() -> N
         ours.append(u)
         obs = task.step(np.zeros(7) if t == 10 else u).observation
         assert expert._tracking == (t > 10), t
-    live = expert.candidates[expert._chosen_index][1]()
+    assert expert._plan is not None
+    live = dict(expert.candidates)[expert._plan.label]()
     live.reset()
     theirs = [live.act(o) for o in seen]
     # From the step after the perturbation on (the first answer off the plan), and before it.

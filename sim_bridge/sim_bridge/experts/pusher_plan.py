@@ -144,7 +144,6 @@ class PusherPlan:
     def reset(self) -> None:
         self._plan: Rollout | None = None
         self._chosen: _Controller | None = None
-        self._chosen_index = 0
         self._t = 0
         self._tracking = False
         self.rollouts: list[Rollout] = []
@@ -212,7 +211,6 @@ class PusherPlan:
                 if self.rollouts[j].unsafe_step is None:
                     break
             i = min(range(len(self.rollouts)), key=rank)
-        self._chosen_index = i
         self._chosen = self._ctrls[i]
         self._plan = self.rollouts[i]
         return self._plan
@@ -252,7 +250,7 @@ def make(variant: str | None = None) -> _Controller:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Score the planner (or each candidate alone, --each) over seeds: `success S of N` last."""
+    """Score the planner over seeds (experts/pusher_score.py): `success S of N` last."""
     from .pusher_score import score
 
     p = argparse.ArgumentParser(description="score the planning Pusher expert over seeds")

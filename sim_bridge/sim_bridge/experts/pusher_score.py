@@ -18,19 +18,28 @@ class _Expert(Protocol):
     def act(self, obs: np.ndarray) -> np.ndarray: ...
 
 
+def episode(task: Pusher, expert: _Expert, seed: int) -> tuple[float, float, float, int]:
+    """One episode of `expert` on `seed`: (the object's distance to the goal at the start and at
+    the end, the return, the steps with a safety event)."""
+    obs = task.reset(seed)
+    expert.reset()
+    d0, ret, events = task.distance(), 0.0, 0
+    for _ in range(task.max_steps):
+        res = task.step(expert.act(obs))
+        obs, ret = res.observation, ret + res.reward
+        events += step_safety(task, res).unsafe
+    return d0, task.distance(), ret, events
+
+
 def score(task: Pusher, expert: _Expert, first_seed: int, seeds: int,
           describe: Callable[[], str] | None = None) -> int:
     """Runs `seeds` episodes from `first_seed`; `describe` adds to each seed's line. Returns 0."""
     rets, dists, unsafe, steps, t0 = [], [], 0, 0, time.perf_counter()
     for seed in range(first_seed, first_seed + seeds):
-        obs = task.reset(seed)
-        expert.reset()
-        d0, ret, events, ts = task.distance(), 0.0, 0, time.perf_counter()
-        for _ in range(task.max_steps):
-            res = task.step(expert.act(obs))
-            obs, ret, steps = res.observation, ret + res.reward, steps + 1
-            events += step_safety(task, res).unsafe
-        dists.append(task.distance())
+        ts = time.perf_counter()
+        d0, dist, ret, events = episode(task, expert, seed)
+        steps += task.max_steps
+        dists.append(dist)
         rets.append(ret)
         unsafe += events > 0
         more = f", {time.perf_counter() - ts:.1f} s; {describe()}" if describe is not None else ""
