@@ -24,6 +24,7 @@ from pathlib import Path
 
 import pytest
 from bagger_msgs.msg import Command, Decision, ExpertRequest, Handover
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from loop_harness import BAGGER, Listener, arbiter_available, logs, run_sim, start_loop, stop
@@ -51,12 +52,35 @@ class ExpertTap:
         self.novice: list[list[float]] = []
         self.requests: list[tuple[int, int, str]] = []
         self._lock = threading.Lock()
+        # Publishers each reader has matched, on the reader's side: DDS matches the two sides on
+        # their own, and a writer that has matched this reader (the expert's log) does not mean
+        # that this reader has matched the writer (a CI run: the expert logged 2 matches, the tap
+        # then saw none of the 50 expert commands).
+        self.matched: dict[str, int] = {}
         n = listener.node
+
+        def sub(kind, topic: str, cb):
+            def on_matched(status, topic=topic) -> None:
+                with self._lock:
+                    self.matched[topic] = status.current_count
+            return n.create_subscription(kind, topic, cb, deep(),
+                                         event_callbacks=SubscriptionEventCallbacks(matched=on_matched))
         self._subs = [
-            n.create_subscription(Command, "expert/command", self._on_cmd, deep()),
-            n.create_subscription(ExpertRequest, "expert/request", self._on_req, deep()),
-            n.create_subscription(Command, "novice/command", self._on_novice, deep()),
+            sub(Command, "expert/command", self._on_cmd),
+            sub(ExpertRequest, "expert/request", self._on_req),
+            sub(Command, "novice/command", self._on_novice),
         ]
+
+    def wait_matched(self, topics: tuple[str, ...], timeout_s: float = 30.0) -> None:
+        """Waits until each of this tap's readers on `topics` has matched a publisher."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                if all(self.matched.get(t, 0) >= 1 for t in topics):
+                    return
+            time.sleep(0.05)
+        with self._lock:
+            raise AssertionError(f"the tap's readers matched {self.matched}, wanted {topics}")
 
     def _on_cmd(self, m: Command) -> None:
         with self._lock:
@@ -97,6 +121,7 @@ def run_loop(tmp: Path, ns: str, mode: str, *, arbiter_args: tuple = (), params:
         # arbiter) before the first step. The expert logs its matches ("expert/command: N
         # subscription(s) matched"); a tap the writer never matched saw nothing on a CI run.
         wait_matched(tmp / "expert.log", "expert/command", 2)
+        tap.wait_matched(("expert/command", "novice/command", *(("expert/request",) if on_demand else ())))
         rc, csv_path = run_sim(tmp, ns, EPISODES, *(ON_DEMAND_SIM if on_demand else ()), *sim_args)
         assert rc == 0, logs(tmp)
         time.sleep(1.0)  # the last messages to the listener
