@@ -8,7 +8,9 @@ checks that the node on DDS behaves as that type does.
 
 from __future__ import annotations
 
+import signal
 import subprocess
+import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -17,7 +19,8 @@ import pytest
 import yaml
 from bagger_msgs.msg import Decision
 
-from loop_harness import BAGGER, Listener, arbiter_available, kill9, logs, run_sim, start_loop, stop
+from loop_harness import (BAGGER, Listener, arbiter_available, expert_matched, kill9, logs, ros_args, run_sim,
+                          spawn, start_arbiter, start_loop, start_peers, stop)
 from conftest import ROOT
 from sim_bridge.bags import mcap_files, read_queries
 from sim_bridge.metrics import read_metrics
@@ -152,6 +155,76 @@ def test_a_full_disk_acknowledges_only_what_is_on_disk(loop, tmp_path: Path) -> 
     assert sum(int(r["queries"]) for r in rows) == sum(acked.values())
     # DAgger labels every step: each was either recorded or counted as lost.
     assert sum(acked.values()) + unrecorded == sum(int(r["length"]) for r in rows)
+
+
+def test_nodes_stopped_and_resumed_carry_on(isolated_dds, tmp_path: Path) -> None:
+    """The arbiter and the expert, up and matched, each stopped (SIGSTOP) for 0.3 s and resumed
+    (a debugger, Ctrl-Z then fg, a supervisor pausing a node) three times before the novice and
+    the sim start; then the three nodes once each after episode 0, while the sim runs: every step still
+    gets one command and one Decision, and no node dies.
+
+    A thread blocked in epoll_wait with nothing ready gets EINTR on the resume, on which upstream
+    rustdds ended its event loop (vendor/README.md). The arbiter here, with peers and its own
+    timers, did not hit it in 3 runs of the unpatched build (an idle arbiter with no peers did,
+    at the first resume); test_novice_node.py is the patch's check (unpatched: 3 of 3 failed)."""
+    why = arbiter_available()
+    if why:
+        pytest.skip(why)
+    expert, arbiter, novice = None, None, None
+    listener = None
+    try:
+        expert = start_peers(tmp_path, NS)[1:][0]
+        arbiter = start_arbiter(tmp_path, NS, "--record-dir", tmp_path / "record")
+        assert expert_matched(tmp_path / "arbiter.log", timeout_s=60.0), logs(tmp_path)
+        for _ in range(3):
+            for p in (arbiter, expert):
+                p.send_signal(signal.SIGSTOP)
+                time.sleep(0.3)
+                p.send_signal(signal.SIGCONT)
+        novice = spawn([BAGGER, "novice", *ros_args(NS)], tmp_path / "novice.log")
+        listener = Listener(NS)
+        assert listener.wait_for_arbiter(60), "the arbiter never came up\n" + logs(tmp_path)
+        procs = (arbiter, novice, expert)
+        mid: list[str] = []
+
+        def pause_each() -> None:
+            for name, p in zip(("arbiter", "novice", "expert"), procs, strict=True):
+                p.send_signal(signal.SIGSTOP)
+                time.sleep(0.3)
+                p.send_signal(signal.SIGCONT)
+                mid.append(name)
+
+        def after_episode_0() -> None:
+            # The sim logs each episode as it ends; the pauses then fall in the next ones (the
+            # listener's own reader is no trigger: it may match the sim's writer late).
+            sim_log = tmp_path / "sim.log"
+            deadline = time.monotonic() + 120.0
+            while time.monotonic() < deadline:
+                if sim_log.exists() and "episode 0:" in sim_log.read_text(errors="replace"):
+                    mid.append("started")
+                    pause_each()
+                    return
+                time.sleep(0.005)
+
+        pauser = threading.Thread(target=after_episode_0, daemon=True)
+        pauser.start()
+        rc, csv = run_sim(tmp_path, NS, 6, "--first-episode", "0", "--step-timeout", "10", subscribers=4)
+        assert rc == 0, logs(tmp_path)
+        rows = read_metrics(csv)
+        assert [int(r["episode"]) for r in rows] == list(range(6))
+        one_command_per_step(rows, listener)
+        pauser.join(10.0)
+        assert mid == ["started", "arbiter", "novice", "expert"], mid
+        for p in procs:
+            assert p.poll() is None, logs(tmp_path)
+        text = (tmp_path / "arbiter.log").read_text(errors="replace")
+        assert "poll failed" not in text and "Failed in waiting of poll" not in text, text[-3000:]
+    finally:
+        if listener is not None:
+            listener.close()
+        for p in (arbiter, novice, expert):
+            if p is not None:
+                stop(p)
 
 
 def test_kill_9_then_resume_continues_with_the_next_episode(loop, tmp_path: Path) -> None:

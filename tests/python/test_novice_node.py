@@ -29,7 +29,7 @@ from bagger_msgs.msg import Command, Observation, PolicyUpdate
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from ros_harness import DISCOVERY_S, Proc, start_novice
+from ros_harness import DISCOVERY_S, start_novice
 from sim_bridge.ros_common import QOS_COMMAND, QOS_OBSERVATION, latched
 from test_replay_rosbags import run, synthetic_spec, write_bag
 
