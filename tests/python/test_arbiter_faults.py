@@ -19,8 +19,8 @@ import pytest
 import yaml
 from bagger_msgs.msg import Decision
 
-from loop_harness import (BAGGER, Listener, arbiter_available, expert_matched, kill9, logs, ros_args, run_sim,
-                          spawn, start_arbiter, start_loop, start_peers, stop)
+from loop_harness import (BAGGER, Listener, arbiter_available, expert_matched, kill9, logs, run_sim, start_arbiter,
+                          start_loop, start_peers, stop)
 from conftest import ROOT
 from sim_bridge.bags import mcap_files, read_queries
 from sim_bridge.metrics import read_metrics
@@ -158,9 +158,9 @@ def test_a_full_disk_acknowledges_only_what_is_on_disk(loop, tmp_path: Path) -> 
 
 
 def test_nodes_stopped_and_resumed_carry_on(isolated_dds, tmp_path: Path) -> None:
-    """The arbiter and the expert, up and matched, each stopped (SIGSTOP) for 0.3 s and resumed
-    (a debugger, Ctrl-Z then fg, a supervisor pausing a node) three times before the novice and
-    the sim start; then the three nodes once each after episode 0, while the sim runs: every step still
+    """The arbiter, the novice and the expert, up and matched, each stopped (SIGSTOP) for 0.3 s
+    and resumed (a debugger, Ctrl-Z then fg, a supervisor pausing a node) three times before the
+    sim starts; then the three nodes once each after episode 0, while the sim runs: every step still
     gets one command and one Decision, and no node dies.
 
     A thread blocked in epoll_wait with nothing ready gets EINTR on the resume, on which upstream
@@ -173,15 +173,14 @@ def test_nodes_stopped_and_resumed_carry_on(isolated_dds, tmp_path: Path) -> Non
     expert, arbiter, novice = None, None, None
     listener = None
     try:
-        expert = start_peers(tmp_path, NS)[1:][0]
+        novice, expert = start_peers(tmp_path, NS)
         arbiter = start_arbiter(tmp_path, NS, "--record-dir", tmp_path / "record")
         assert expert_matched(tmp_path / "arbiter.log", timeout_s=60.0), logs(tmp_path)
         for _ in range(3):
-            for p in (arbiter, expert):
+            for p in (arbiter, novice, expert):
                 p.send_signal(signal.SIGSTOP)
                 time.sleep(0.3)
                 p.send_signal(signal.SIGCONT)
-        novice = spawn([BAGGER, "novice", *ros_args(NS)], tmp_path / "novice.log")
         listener = Listener(NS)
         assert listener.wait_for_arbiter(60), "the arbiter never came up\n" + logs(tmp_path)
         procs = (arbiter, novice, expert)
