@@ -10,9 +10,9 @@ from .reacher_ik import make as _reacher
 
 
 def _hopper() -> Expert:
-    from .hopper_linear import HopperLinear
+    from .hopper_linear import variant
 
-    return HopperLinear.load()
+    return variant()
 
 
 EXPERTS: dict[str, Callable[[], Expert]] = {"reacher": _reacher, "hopper": _hopper}

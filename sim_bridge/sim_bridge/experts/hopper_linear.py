@@ -7,12 +7,23 @@ metadata of the file records the training cost and the score it reached).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "hopper_ars.safetensors"
+# Variants by name: `ars` (the default, trained for return alone) and `ars_robust` (the same
+# policy trained on from `ars` with N(0, 0.2^2) added to every action of every training
+# rollout, so that it recovers from actions it did not choose; train_hopper_ars --init
+# --action-noise, its command in the file's metadata).
+VARIANTS: dict[str, Path] = {
+    "ars": WEIGHTS,
+    "ars_robust": WEIGHTS.with_name("hopper_ars_robust.safetensors"),
+}
+DEFAULT_VARIANT = "ars"
+ENV = "BAGGER_HOPPER_EXPERT"
 
 
 @dataclass
@@ -44,3 +55,14 @@ class HopperLinear:
     def act(self, observation: np.ndarray) -> np.ndarray:
         s = np.asarray(observation, dtype=np.float64)
         return np.clip(self.M @ ((s - self.mu) / self.sd), -1.0, 1.0)
+
+
+def variant(name: str | None = None) -> HopperLinear:
+    """The Hopper expert `name` (or $BAGGER_HOPPER_EXPERT, else DEFAULT_VARIANT)."""
+    name = name or os.environ.get(ENV) or DEFAULT_VARIANT
+    if name not in VARIANTS:
+        raise ValueError(f"no Hopper expert variant {name!r}; known: {', '.join(VARIANTS)}")
+    expert = HopperLinear.load(VARIANTS[name])
+    if name != DEFAULT_VARIANT:
+        expert.name = f"hopper_{name}_linear"
+    return expert

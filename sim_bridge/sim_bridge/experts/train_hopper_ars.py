@@ -39,9 +39,14 @@ def _worker_init() -> None:
     _data = mujoco.MjData(_model)
 
 
-def rollout(args: tuple[np.ndarray, np.ndarray, np.ndarray, int, float, int]):
-    """One episode: (return with the shift, true return, steps, sum of states, sum of squares)."""
-    M, mu, sd, seed, shift, horizon = args
+def rollout(args: tuple[np.ndarray, np.ndarray, np.ndarray, int, float, int, float]):
+    """One episode: (return with the shift, true return, steps, sum of states, sum of squares).
+
+    With `action_noise` > 0 every action gets N(0, action_noise^2) per joint added before the
+    clip, drawn from the episode's seed (the two rollouts of an antithetic pair see the same
+    noise): the policy is scored on how it recovers from actions it did not choose, as it must
+    when a novice has acted."""
+    M, mu, sd, seed, shift, horizon, action_noise = args
     m, d = _model, _data
     assert m is not None and d is not None
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
@@ -58,7 +63,10 @@ def rollout(args: tuple[np.ndarray, np.ndarray, np.ndarray, int, float, int]):
     for _ in range(horizon):
         s_sum += s
         s_sq += s * s
-        a = np.clip(M @ ((s - mu) / sd), -1.0, 1.0)
+        a = M @ ((s - mu) / sd)
+        if action_noise > 0.0:
+            a = a + action_noise * rng.standard_normal(ACT)
+        a = np.clip(a, -1.0, 1.0)
         x0 = d.qpos[0]
         d.ctrl[:] = a
         mujoco.mj_step(m, d, nstep=4)
@@ -127,8 +135,17 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--target", type=float, default=3500.0,
-                   help="stop when the mean evaluation return over 5 seeds reaches this")
+                   help="stop when the mean evaluation return reaches this")
     p.add_argument("--eval-every", type=int, default=10)
+    p.add_argument("--eval-seeds", type=int, default=5,
+                   help="evaluation episodes per checkpoint (seeds 10000..)")
+    p.add_argument("--init", type=Path, default=None,
+                   help="start from this policy file (M, mu, sd) instead of M = 0; its mu and sd "
+                   "are kept fixed, so M keeps its meaning")
+    p.add_argument("--action-noise", type=float, default=0.0,
+                   help="N(0, this^2) added to every action of every training and evaluation "
+                   "rollout (robustness to actions the policy did not choose); the best "
+                   "checkpoint is the best mean return under this noise")
     p.add_argument("--finalize", action="store_true",
                    help="no training: score the checkpoint in --out on seeds 0-19 and record the "
                    "score in its metadata (for a run that was stopped by hand)")
@@ -139,11 +156,17 @@ def main() -> None:
 
     rng = np.random.default_rng(args.seed)
     M = np.zeros((ACT, OBS))
+    frozen = None
+    if args.init is not None:
+        from safetensors import safe_open
+
+        with safe_open(str(args.init), framework="numpy") as f:
+            M, frozen = f.get_tensor("M"), (f.get_tensor("mu"), f.get_tensor("sd"))
     # Running state statistics (Welford over all visited states), as ARS V2.
     n_states = 0
     s_mean = np.zeros(OBS)
     s_m2 = np.zeros(OBS)
-    mu, sd = np.zeros(OBS), np.ones(OBS)
+    mu, sd = (np.zeros(OBS), np.ones(OBS)) if frozen is None else frozen
     log: list[dict[str, float]] = []
     steps_total = 0
     best = (-np.inf, M.copy(), mu.copy(), sd.copy())
@@ -156,7 +179,7 @@ def main() -> None:
             for k in range(args.directions):
                 for sign in (1.0, -1.0):
                     jobs.append((M + sign * args.noise * deltas[k], mu, sd, int(seeds[k]),
-                                 args.shift, 1000))
+                                 args.shift, 1000, args.action_noise))
             results = pool.map(rollout, jobs)
             r = np.array([x[0] for x in results]).reshape(args.directions, 2)
             # Update the state statistics with every state of this iteration (chunk merge).
@@ -175,10 +198,12 @@ def main() -> None:
             sigma_r = r[top].std() + 1e-8
             step = np.einsum("k,kij->ij", r[top, 0] - r[top, 1], deltas[top])
             M = M + args.step_size / (args.top * sigma_r) * step
-            mu = s_mean.copy()
-            sd = np.sqrt(np.maximum(s_m2 / max(n_states - 1, 1), 1e-4))
+            if frozen is None:
+                mu = s_mean.copy()
+                sd = np.sqrt(np.maximum(s_m2 / max(n_states - 1, 1), 1e-4))
             if it % args.eval_every == 0:
-                ev = pool.map(rollout, [(M, mu, sd, 10_000 + i, 0.0, 1000) for i in range(5)])
+                ev = pool.map(rollout, [(M, mu, sd, 10_000 + i, 0.0, 1000, args.action_noise)
+                                        for i in range(args.eval_seeds)])
                 mean_ret = float(np.mean([x[1] for x in ev]))
                 mean_len = float(np.mean([x[2] for x in ev]))
                 log.append({"iteration": it, "env_steps": steps_total, "wall_s": time.time() - t0,
@@ -190,7 +215,7 @@ def main() -> None:
                     # A checkpoint: training can be stopped at any time and keeps the best so far.
                     save(args.out, M, mu, sd, {"method": "ARS V2-t checkpoint", "iteration": str(it),
                                                "env_steps": str(steps_total),
-                                               "eval_return_5_seeds": f"{mean_ret:.1f}"})
+                                               f"eval_return_{args.eval_seeds}_seeds": f"{mean_ret:.1f}"})
                 if mean_ret >= args.target:
                     break
     _, M, mu, sd = best
