@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from sim_bridge.__main__ import rollout_expert
@@ -44,6 +46,47 @@ def test_hopper_weights_record_how_they_were_made() -> None:
     assert e.M.shape == (3, 11) and np.all(e.sd > 0)
     assert e.metadata["method"].startswith("ARS")
     assert float(e.metadata["eval_return_mean"]) >= 3000.0
+
+
+def test_hopper_variant_by_name_and_environment(monkeypatch) -> None:
+    import pytest
+
+    from sim_bridge.experts import make_expert
+    from sim_bridge.experts.hopper_linear import ENV, variant
+
+    monkeypatch.delenv(ENV, raising=False)
+    assert make_expert("hopper").name == "hopper_ars_linear"
+    monkeypatch.setenv(ENV, "ars_robust")
+    robust = make_expert("hopper")
+    assert robust.name == "hopper_ars_robust_linear"
+    assert not np.allclose(robust.M, variant("ars").M)
+    # Trained on from the default policy with noisy actions; its mu and sd are the default's.
+    args = json.loads(robust.metadata["args"])
+    assert args["init"].endswith("hopper_ars.safetensors") and float(args["action_noise"]) > 0.0
+    assert np.array_equal(robust.mu, variant("ars").mu) and np.array_equal(robust.sd, variant("ars").sd)
+    monkeypatch.setenv(ENV, "nope")
+    with pytest.raises(ValueError, match="ars_robust"):
+        make_expert("hopper")
+
+
+# (seed, first perturbed step, steps, noise): the first such episode of hopper_robustness where
+# `ars` falls and `ars_robust` does not (seeds 0-2 hold 5 where `ars` falls; `ars_robust` falls in
+# 1 of them).
+PERTURBED = (1, 100, 30, 0.2)
+
+
+def test_robust_hopper_expert_hops_and_recovers_where_the_default_falls(monkeypatch) -> None:
+    from sim_bridge.experts.hopper_linear import ENV
+    from sim_bridge.experts.hopper_robustness import _episode
+
+    monkeypatch.setenv(ENV, "ars_robust")
+    results = [rollout_expert("hopper", s) for s in (0, 1, 2)]
+    assert all(n == 1000 for _, n, _ in results), results
+    assert min(r for r, _, _ in results) >= 3000.0, results
+    # One perturbed episode of `python -m sim_bridge.experts.hopper_robustness`.
+    fell_default, _ = _episode(("ars", *PERTURBED))
+    fell_robust, ret = _episode(("ars_robust", *PERTURBED))
+    assert fell_default and not fell_robust, (fell_default, fell_robust, ret)
 
 
 def _obs(q: tuple[float, float], target: tuple[float, float]) -> np.ndarray:
