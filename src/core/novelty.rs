@@ -16,6 +16,14 @@
 //! so that far from D the UCB is at least `k * std`; with `std >= tau / k` the expert acts
 //! there. `std = 0` turns it off (the paper's gate). One evaluation costs centres x dim
 //! multiply-adds and one exp.
+//!
+//! At most `max_centers` centres are kept: past them the covering radius grows by 1.5x until
+//! D fits. With the length unchanged, a state of D then scores up to `1 - exp(-r^2 / 2 l^2)`
+//! (0.47 at r = 1.125 l, 0.76 at r = 1.69 l): measured on Hopper (11 dimensions, length 0.5,
+//! std 2.0), D's own states went to the expert once D outgrew 512 centres and the run's
+//! queries doubled from that episode on. With `widen` the length grows with the radius
+//! (`max(length, 2 r)`), so that no state of D scores more than `1 - exp(-1/8)` whatever D's
+//! size: the prior gets coarser as D spreads, rather than calling D novel.
 
 use serde::{Deserialize, Serialize};
 
@@ -33,6 +41,8 @@ pub struct NoveltyConfig {
     pub length: f64,
     /// Most centres kept; past it the covering radius grows.
     pub max_centers: usize,
+    /// Widen the length scale with the covering radius (`max(length, 2 radius)`).
+    pub widen: bool,
 }
 
 impl Default for NoveltyConfig {
@@ -41,6 +51,7 @@ impl Default for NoveltyConfig {
             std: 0.0,
             length: 1.0,
             max_centers: 512,
+            widen: false,
         }
     }
 }
@@ -156,7 +167,11 @@ impl NoveltyPrior {
             inv_scale,
             centers,
             std: cfg.std,
-            length: cfg.length,
+            length: if cfg.widen {
+                cfg.length.max(2.0 * radius)
+            } else {
+                cfg.length
+            },
         }))
     }
 
@@ -297,6 +312,7 @@ mod tests {
             std: 0.1,
             length: 0.5,
             max_centers: 512,
+            widen: false,
         };
         let p = NoveltyPrior::fit(&data(), &cfg).unwrap().unwrap();
         // Every state of D is within length/2 of a centre: novelty <= 1 - exp(-1/8).
@@ -323,9 +339,42 @@ mod tests {
             std: 0.1,
             length: 0.01,
             max_centers: 16,
+            widen: false,
         };
         let p = NoveltyPrior::fit(&data(), &cfg).unwrap().unwrap();
         assert!(p.centers() <= 16 && p.centers() > 0);
+    }
+
+    #[test]
+    fn past_the_cap_widening_keeps_every_state_of_d_familiar() {
+        let bound = 1.0 - (-0.125f64).exp() + 1e-12;
+        let d = data();
+        let worst = |widen: bool| {
+            let cfg = NoveltyConfig {
+                std: 0.1,
+                length: 0.01,
+                max_centers: 16,
+                widen,
+            };
+            let p = NoveltyPrior::fit(&d, &cfg).unwrap().unwrap();
+            (0..d.len())
+                .map(|i| p.novelty(d.state(i)))
+                .fold(0.0, f64::max)
+        };
+        // Without widening the radius outgrew the length: states of D score as novel.
+        assert!(worst(false) > 0.5, "{}", worst(false));
+        assert!(worst(true) <= bound, "{}", worst(true));
+        // Under the cap nothing changes.
+        let cfg = |widen| NoveltyConfig {
+            std: 0.1,
+            length: 0.5,
+            max_centers: 512,
+            widen,
+        };
+        assert_eq!(
+            NoveltyPrior::fit(&d, &cfg(true)).unwrap(),
+            NoveltyPrior::fit(&d, &cfg(false)).unwrap()
+        );
     }
 
     #[test]
@@ -334,6 +383,7 @@ mod tests {
             std: 0.2,
             length: 0.7,
             max_centers: 64,
+            widen: true,
         };
         let p = NoveltyPrior::fit(&data(), &cfg).unwrap().unwrap();
         let mut w = TensorWriter::new();

@@ -316,6 +316,12 @@ pub fn param_specs() -> Vec<ParamSpec> {
             "novelty prior: length scale in standardised state units",
         ),
         s(
+            "novelty_widen",
+            P::Boolean(false),
+            Constraint::Any,
+            "novelty prior: once D outgrows its 512 centres, widen the length with the covering radius so that no state of D scores as novel",
+        ),
+        s(
             "startup_wait_ms",
             P::Double(5000.0),
             ms(Range::closed(0.0, MAX_MS)),
@@ -687,6 +693,7 @@ fn learner_config(
     c.novelty = crate::core::novelty::NoveltyConfig {
         std: p.f64("novelty_std")?,
         length: p.f64("novelty_length")?,
+        widen: p.bool("novelty_widen")?,
         ..Default::default()
     };
     c.novelty
