@@ -15,7 +15,7 @@ import numpy as np
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "hopper_ars.safetensors"
 # Variants by name: `ars` (the default, trained for return alone) and `ars_robust` (the same
-# policy trained on from `ars` with N(0, 0.2^2) added to every action of every training
+# policy trained on from `ars` with N(0, 0.3^2) added to every action of every training
 # rollout, so that it recovers from actions it did not choose; train_hopper_ars --init
 # --action-noise, its command in the file's metadata).
 VARIANTS: dict[str, Path] = {

@@ -17,22 +17,35 @@ prints, per expert variant, the return of its own episodes (no perturbation) and
 from __future__ import annotations
 
 import argparse
+import functools
 import multiprocessing as mp
 import time
 
 import numpy as np
 
 from ..tasks.hopper import Hopper
+from .hopper_linear import HopperLinear
 from .hopper_linear import variant as load_variant
 
 PERTURBATIONS = ((3, 0.1), (3, 0.3), (3, 0.6), (10, 0.3), (30, 0.2))
 STARTS = tuple(range(100, 1000, 100))
 
 
+# One expert and one task per worker process, not per episode (reset() restores the task).
+@functools.cache
+def _expert(name: str) -> HopperLinear:
+    return load_variant(name)
+
+
+@functools.cache
+def _task() -> Hopper:
+    return Hopper()
+
+
 def _episode(job: tuple[str, int, int, int, float]) -> tuple[bool, float]:
     name, seed, s0, k, noise = job
-    expert = load_variant(name)
-    task = Hopper()
+    expert = _expert(name)
+    task = _task()
     rng = np.random.default_rng([seed, s0, k, int(noise * 1000)])
     obs = task.reset(900_000 + seed)
     total = 0.0
