@@ -8,6 +8,7 @@ import numpy as np
 
 from sim_bridge.experts.pusher_jacobian import PusherJacobian
 from sim_bridge.experts.pusher_plan import PusherPlan, make
+from sim_bridge.experts.pusher_refine import Refiner
 from sim_bridge.experts.pusher_score import episode
 from sim_bridge.tasks import Pusher
 
@@ -109,3 +110,38 @@ def test_off_the_plan_the_chosen_controller_takes_over_in_the_plans_state() -> N
 def test_the_variant_is_selectable() -> None:
     assert isinstance(make("jacobian"), PusherJacobian)
     assert isinstance(make("plan"), PusherPlan)
+
+
+def test_a_plan_short_of_the_goal_is_refined_home() -> None:
+    # Seed 2017 (tuning): the best candidate (the knuckle) ends 5.4 cm from the goal, complete
+    # and safe; the search around its joint path ends within 5 cm, safe, and the episode runs
+    # exactly as refined. Without the refiner the same planner misses.
+    task = Pusher()
+    plain = PusherPlan(refiner=None)
+    dist, events = _episode(task, plain, 2017)
+    assert plain._plan is not None and not plain._plan.refined
+    assert dist > task.success_radius and events == 0, dist
+    expert = PusherPlan()
+    dist, events = _episode(task, expert, 2017)
+    chosen = expert._plan
+    assert chosen is not None and chosen.refined and chosen.label == plain._plan.label
+    assert dist < task.success_radius and events == 0, dist
+    assert not expert._tracking  # the task ran as the refined plan said
+    assert abs(dist - chosen.final_distance) < 1e-9
+
+
+def test_the_refiners_search_starts_at_the_plan_itself() -> None:
+    # With no offsets the refiner's rollout is the plan, step for step: its torque is the
+    # plan's wherever the joints are the plan's.
+    task, expert = Pusher(), PusherPlan(refiner=None)
+    obs0 = task.reset(2017)
+    expert.reset()
+    plan = expert.plan(obs0)
+    refiner = Refiner()
+    q = np.array([o[:7] for o in plan.observations])
+    qd = np.array([o[7:14] for o in plan.observations])
+    knots = np.array(refiner.knots)
+    run = refiner._run(expert._sim, lambda: expert._set_state(obs0), q, qd, np.array(plan.actions), knots,
+                       np.zeros((len(knots), 7)), True)
+    np.testing.assert_allclose(np.array(run.actions), np.array(plan.actions), atol=1e-12)
+    assert abs(run.final_distance - plan.final_distance) < 1e-12 and not run.unsafe

@@ -13,7 +13,8 @@ arm-arm contact, the object on the table: the task's own checker, every step) is
 the safe one that ends nearest the goal. A rollout is cut short at its first safety event, and
 once the goal is out of reach in the time left (`v_cut`); where no rollout is complete and
 safe, the cut ones are rolled out to the end, nearest first, and the first safe one is taken
-(an unsafe one only where all are).
+(an unsafe one only where all are). Where the one chosen is complete and safe but ends 4-12 cm
+from the goal, `pusher_refine` searches around its joint path for a safe plan ending nearer.
 
 Executing: while the observation equals the plan's (within `match_tol`), the planned torque of
 the step is sent (it is what the chosen controller would compute there: the same controller in
@@ -29,7 +30,9 @@ them with a safety event); with the last three (the fork between level and tilte
 them with the joints moved together on the way) 84 of 100, no safety event, 12.4 ms a step
 on average at a load of about 3 (the five: 9.1 ms on the tuning seeds on the same machine,
 the eight 11.6); the misses: 13 objects near the arm's base that no candidate moves, 3
-pushed short.
+pushed short. With the refinement 86 of 100, no safety event (the misses: the same 13 and one
+pushed short, 5.9 cm), 20.1 ms a step on average (about 23 s more on each of the 5 seeds
+refined).
 
 Cost: each rollout costs as much as running its controller for the episode's remaining steps
 (11 ms a step for the scripted ones), the first candidate is taken on most seeds, and tracking
@@ -54,6 +57,7 @@ import numpy as np
 from ..tasks.pusher import Pusher
 from .pusher_jacobian import PusherJacobian
 from .pusher_knuckle import PusherKnuckle
+from .pusher_refine import Refiner
 from .pusher_sweep import PusherSynced
 
 ARM = 7
@@ -117,6 +121,7 @@ class Rollout:
     final_distance: float
     unsafe_step: int | None  # the first step with a safety event (the rollout stops there)
     cut_step: int | None = None  # cut short here: the goal out of reach in the time left
+    refined: bool = False  # the candidate's plan refined by a search around it (pusher_refine)
 
 
 @dataclass
@@ -129,6 +134,11 @@ class PusherPlan:
     # within the radius.
     v_cut: float = 0.12
     candidates: list[tuple[str, Callable[[], _Controller]]] = field(default_factory=lambda: list(CANDIDATES))
+    # Where the chosen rollout is complete and safe but ends `accept` or farther from the goal
+    # and nearer than `refine_within`, the refiner searches around it (None: never). Farther
+    # off, the object was hardly moved (near the arm's base), which no small change mends.
+    refiner: Refiner | None = field(default_factory=Refiner)
+    refine_within: float = 0.12
     name: str = "pusher_plan"
 
     def __post_init__(self) -> None:
@@ -213,6 +223,14 @@ class PusherPlan:
             i = min(range(len(self.rollouts)), key=rank)
         self._chosen = self._ctrls[i]
         self._plan = self.rollouts[i]
+        r = self._plan
+        if (self.refiner is not None and r.unsafe_step is None and r.cut_step is None and len(r.actions) == n
+                and self.accept <= r.final_distance < self.refine_within):
+            refined = self.refiner.refine(self._sim, lambda: self._set_state(obs0), r.observations, r.actions)
+            if refined is not None:
+                # Off the refined plan, the candidate's controller takes over from its state there.
+                self._plan = Rollout(r.label, refined.observations, refined.actions, r.states,
+                                     refined.final_distance, None, None, refined=True)
         return self._plan
 
     def act(self, observation: np.ndarray) -> np.ndarray:
@@ -260,7 +278,8 @@ def main(argv: list[str] | None = None) -> int:
     expert = PusherPlan()
 
     def tried() -> str:
-        tracked = f"tracked {not expert._tracking}; tried "
+        refined = expert._plan is not None and expert._plan.refined
+        tracked = f"tracked {not expert._tracking}; {'refined' if refined else 'not refined'}; tried "
         return tracked + " ".join(
             f"{r.label}:{r.final_distance:.3f}{'!' if r.unsafe_step is not None else ''}"
             f"{'~' if r.cut_step is not None else ''}" for r in expert.rollouts)
