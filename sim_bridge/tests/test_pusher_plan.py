@@ -19,9 +19,10 @@ def _episode(task: Pusher, expert: PusherPlan | PusherJacobian, seed: int) -> tu
 
 
 def _planned_home(seed: int, label: str) -> tuple[Pusher, PusherPlan]:
-    """One planned episode on `seed`: the candidate `label` is chosen, complete and safe, and the
-    episode runs as planned to within the success radius with no safety event."""
-    task, expert = Pusher(), PusherPlan()
+    """One planned episode on `seed` by the candidates alone (no refiner): the candidate `label`
+    is chosen, complete and safe, and the episode runs as planned to within the success radius
+    with no safety event."""
+    task, expert = Pusher(), PusherPlan(refiner=None)
     dist, events = _episode(task, expert, seed)
     tried = [(r.label, round(r.final_distance, 3), r.unsafe_step, r.cut_step) for r in expert.rollouts]
     chosen = expert._plan
@@ -73,8 +74,9 @@ def test_the_joints_moved_together_reach_an_object_near_the_arms_base() -> None:
 def test_an_unsafe_or_hopeless_rollout_is_never_chosen_over_a_safe_one() -> None:
     # Seed 2012 (tuning): the object near the arm's base, which no candidate reaches with the
     # elbow clear of the table: every rollout is cut (out of reach) or unsafe, and the one
-    # chosen must not be unsafe (the scripted corner expert's rollout is safe there).
-    task, expert = Pusher(), PusherPlan()
+    # chosen must not be unsafe (the scripted corner expert's rollout is safe there). The
+    # candidates alone: the refiner's repair of an unsafe one is the next test's.
+    task, expert = Pusher(), PusherPlan(refiner=None)
     obs = task.reset(2012)
     expert.reset()
     chosen = expert.plan(obs)
@@ -145,3 +147,19 @@ def test_the_refiners_search_starts_at_the_plan_itself() -> None:
                        np.zeros((len(knots), 7)), True)
     np.testing.assert_allclose(np.array(run.actions), np.array(plan.actions), atol=1e-12)
     assert abs(run.final_distance - plan.final_distance) < 1e-12 and not run.unsafe
+
+
+def test_an_unsafe_rollout_near_the_goal_is_repaired_into_a_safe_plan() -> None:
+    # Seed 2012 (tuning): the object near the arm's base. The tilted fork's rollout, rolled on
+    # through its safety events (the forearm's roll capsule on the table from step 11, while
+    # the arm swings round), ends 5.7 cm from the goal; every safe rollout is 26 cm or more
+    # off. The search around it finds a safe plan, and a second one around that ends within
+    # 5 cm; the episode runs as planned with no safety event.
+    task, expert = Pusher(), PusherPlan()
+    dist, events = _episode(task, expert, 2012)
+    chosen = expert._plan
+    assert chosen is not None and chosen.refined and chosen.label == "tilt_w13_s8", chosen
+    assert dist < task.success_radius and events == 0, (dist, events)
+    assert not expert._tracking
+    through = [r for r in expert.rollouts if r.label == "tilt_w13_s8"][0]
+    assert through.unsafe_step is not None  # the candidate itself is unsafe there

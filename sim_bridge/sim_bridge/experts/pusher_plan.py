@@ -134,11 +134,15 @@ class PusherPlan:
     # within the radius.
     v_cut: float = 0.12
     candidates: list[tuple[str, Callable[[], _Controller]]] = field(default_factory=lambda: list(CANDIDATES))
-    # Where the chosen rollout is complete and safe but ends `accept` or farther from the goal
-    # and nearer than `refine_within`, the refiner searches around it (None: never). Farther
-    # off, the object was hardly moved (near the arm's base), which no small change mends.
+    # Where the chosen rollout ends `accept` or farther from the goal, the refiner searches
+    # around the rollouts that end within `refine_within` of it (None: never); unsafe or cut
+    # ones rolled on through their events first (`repair`). Farther off, the object was hardly
+    # moved (near the arm's base), which no small change mends. Order and limits: _refine.
     refiner: Refiner | None = field(default_factory=Refiner)
     refine_within: float = 0.12
+    repair: bool = True
+    refine_rounds: int = 2  # searches around one rollout, each around the last one's result
+    refine_budget: int = 4  # searches in a plan (about 22 s each on this machine)
     name: str = "pusher_plan"
 
     def __post_init__(self) -> None:
@@ -173,7 +177,9 @@ class PusherPlan:
         mujoco.mj_forward(m, d)
 
     def _rollout(self, label: str, ctrl: _Controller, obs0: np.ndarray, steps: int,
-                 may_cut: bool = True) -> Rollout:
+                 may_cut: bool = True, through: bool = False) -> Rollout:
+        """`ctrl` from obs0 for `steps` steps; stopped at the first safety event unless
+        `through` (then rolled on past it, unsafe_step the first), cut where `may_cut`."""
         self._set_state(obs0)
         ctrl.reset()
         obs = self._sim.observe()
@@ -188,8 +194,9 @@ class PusherPlan:
             actions.append(a)
             obs = self._sim.step(a).observation
             if self._sim.safety().unsafe:
-                unsafe = t
-                break
+                unsafe = t if unsafe is None else unsafe
+                if not through:
+                    break
             if (may_cut and t % 10 == 9 and t < steps - 1
                     and self._sim.distance() > radius + self.v_cut * dt * (steps - 1 - t)):
                 cut = t
@@ -223,15 +230,48 @@ class PusherPlan:
             i = min(range(len(self.rollouts)), key=rank)
         self._chosen = self._ctrls[i]
         self._plan = self.rollouts[i]
-        r = self._plan
-        if (self.refiner is not None and r.unsafe_step is None and r.cut_step is None and len(r.actions) == n
-                and self.accept <= r.final_distance < self.refine_within):
-            refined = self.refiner.refine(self._sim, lambda: self._set_state(obs0), r.observations, r.actions)
-            if refined is not None:
-                # Off the refined plan, the candidate's controller takes over from its state there.
-                self._plan = Rollout(r.label, refined.observations, refined.actions, r.states,
-                                     refined.final_distance, None, None, refined=True)
+        if self.refiner is not None and self._plan.final_distance >= self.accept:
+            self._refine(obs0, n)
         return self._plan
+
+    def _refine(self, obs0: np.ndarray, n: int) -> None:
+        """Searches around the rollouts that end near the goal: the complete and safe ones ending
+        `accept` to `refine_within` from it, and (`repair`) the unsafe or cut ones whose rollout
+        rolled on through its safety events, uncut, ends within `refine_within` (the search
+        looks for a safe plan near it). Nearest first; a result still `accept` or farther is
+        searched around again, `refine_rounds` searches a rollout, `refine_budget` in all,
+        until a plan ends within `accept`. The nearest safe plan found is kept."""
+        assert self.refiner is not None and self._plan is not None
+        bases: list[tuple[int, Rollout]] = []
+        for j, r in enumerate(self.rollouts):
+            if r.unsafe_step is None and r.cut_step is None and len(r.actions) == n:
+                if self.accept <= r.final_distance < self.refine_within:
+                    bases.append((j, r))
+            elif self.repair:
+                through = self._rollout(r.label, self._ctrls[j], obs0, n, may_cut=False, through=True)
+                if through.final_distance < self.refine_within:
+                    bases.append((j, through))
+        bases.sort(key=lambda b: b[1].final_distance)
+        budget = self.refine_budget
+        for j, base in bases:
+            observations, actions = base.observations, base.actions
+            for _ in range(self.refine_rounds):
+                if budget <= 0:
+                    return
+                budget -= 1
+                # A safe plan beats an unsafe one (chosen only where every rollout was unsafe).
+                beat = self._plan.final_distance if self._plan.unsafe_step is None else float("inf")
+                refined = self.refiner.refine(self._sim, lambda: self._set_state(obs0), observations, actions,
+                                              beat=beat)
+                if refined is None:
+                    break
+                # Off the refined plan, the candidate's controller takes over from its state there.
+                self._chosen = self._ctrls[j]
+                self._plan = Rollout(base.label, refined.observations, refined.actions, base.states,
+                                     refined.final_distance, None, None, refined=True)
+                if refined.final_distance < self.accept:
+                    return
+                observations, actions = refined.observations, refined.actions
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         o = np.asarray(observation, dtype=np.float64)

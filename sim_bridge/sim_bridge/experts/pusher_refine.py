@@ -63,10 +63,10 @@ class Refiner:
     seed: int = 0
 
     def refine(self, sim: Pusher, set_state: Callable[[], None], observations: list[np.ndarray],
-               actions: list[np.ndarray]) -> Refined | None:
+               actions: list[np.ndarray], beat: float | None = None) -> Refined | None:
         """Search around the plan (observations[t] answered by actions[t], every step of the
-        episode), its start set by `set_state` on `sim`. The refined plan, safe and ending nearer
-        than the plan, or None."""
+        episode, safe or not), its start set by `set_state` on `sim`. The refined plan, safe
+        and ending nearer than `beat` (None: than the plan), or None."""
         n = len(actions)
         if n == 0 or len(observations) != n:
             return None
@@ -74,7 +74,9 @@ class Refiner:
         qd_ref = np.array([o[ARM_JOINTS:2 * ARM_JOINTS] for o in observations])
         u_ref = np.array(actions)
         knots = np.array([k for k in self.knots if k < n] or [n - 1])
-        base = self._run(sim, set_state, q_ref, qd_ref, u_ref, knots, np.zeros((len(knots), ARM_JOINTS)), True)
+        if beat is None:
+            beat = self._run(sim, set_state, q_ref, qd_ref, u_ref, knots, np.zeros((len(knots), ARM_JOINTS)),
+                             True).final_distance
         rng = np.random.default_rng(self.seed)
         mean = np.zeros((len(knots), ARM_JOINTS))
         std = np.full_like(mean, self.sigma)
@@ -92,7 +94,7 @@ class Refiner:
         tried.sort(key=lambda c: c[0])
         for _, offsets in tried[:self.verify]:
             r = self._run(sim, set_state, q_ref, qd_ref, u_ref, knots, offsets, True)
-            if not r.unsafe and r.final_distance < base.final_distance:
+            if not r.unsafe and r.final_distance < beat:
                 return r
         return None
 
