@@ -13,8 +13,9 @@ arm-arm contact, the object on the table: the task's own checker, every step) is
 the safe one that ends nearest the goal. A rollout is cut short at its first safety event, and
 once the goal is out of reach in the time left (`v_cut`); where no rollout is complete and
 safe, the cut ones are rolled out to the end, nearest first, and the first safe one is taken
-(an unsafe one only where all are). Where the one chosen is complete and safe but ends 4-12 cm
-from the goal, `pusher_refine` searches around its joint path for a safe plan ending nearer.
+(an unsafe one only where all are). Where the one chosen ends 4 cm or more from the goal,
+`pusher_refine` searches around the joint paths of the rollouts ending within 12 cm (the
+unsafe and cut ones rolled on through their events first) for a safe plan ending nearer.
 
 Executing: while the observation equals the plan's (within `match_tol`), the planned torque of
 the step is sent (it is what the chosen controller would compute there: the same controller in
@@ -30,17 +31,18 @@ them with a safety event); with the last three (the fork between level and tilte
 them with the joints moved together on the way) 84 of 100, no safety event, 12.4 ms a step
 on average at a load of about 3 (the five: 9.1 ms on the tuning seeds on the same machine,
 the eight 11.6); the misses: 13 objects near the arm's base that no candidate moves, 3
-pushed short. With the refinement 86 of 100, no safety event (the misses: the same 13 and one
-pushed short, 5.9 cm), 20.1 ms a step on average (about 23 s more on each of the 5 seeds
-refined).
+pushed short. With the search around the chosen plan 86 of 100; around the unsafe rollouts
+too (their repair) **89 of 100**, no safety event, 63.3 ms a step on average (25-88 s of
+planning on each of the 8 seeds refined); the misses: 10 objects near the arm's base and one
+left 5.7 cm away (docs/RESULTS.md, "A refined plan").
 
 Cost: each rollout costs as much as running its controller for the episode's remaining steps
 (11 ms a step for the scripted ones), the first candidate is taken on most seeds, and tracking
 the plan costs a comparison; measured in docs/RESULTS.md ("A whole-episode planner").
 `BAGGER_PUSHER_EXPERT` selects the task's expert (`python -m sim_bridge eval-expert`, `render`
 and the expert node): `jacobian` (pusher_jacobian, the default) or `plan` (this). Not the
-default: it does not reach issue 13's 90%, and its first step (the planning, 1-9 s) is longer
-than the arbiter's expert timeout in config/pusher.yaml (500 ms).
+default: it does not reach issue 13's 90%, and its first step (the planning, 0.4-88 s) is
+longer than the arbiter's expert timeout in config/pusher.yaml (500 ms).
 """
 
 from __future__ import annotations
@@ -318,8 +320,9 @@ def main(argv: list[str] | None = None) -> int:
     expert = PusherPlan()
 
     def tried() -> str:
-        refined = expert._plan is not None and expert._plan.refined
-        tracked = f"tracked {not expert._tracking}; {'refined' if refined else 'not refined'}; tried "
+        plan = expert._plan
+        refined = f"refined {plan.label}" if plan is not None and plan.refined else "not refined"
+        tracked = f"tracked {not expert._tracking}; {refined}; tried "
         return tracked + " ".join(
             f"{r.label}:{r.final_distance:.3f}{'!' if r.unsafe_step is not None else ''}"
             f"{'~' if r.cut_step is not None else ''}" for r in expert.rollouts)

@@ -1,8 +1,8 @@
 """Pusher expert: a planned episode refined by a search around its joint path.
 
 The planner (`pusher_plan`) rolls scripted controllers out and keeps the best; where that one
-ends safe but short of the goal (pushed too slowly, or pushed off the line), small changes to
-its joint path may end nearer. The search is the cross-entropy method over offsets of the
+ends short of the goal (pushed too slowly, or pushed off the line), small changes to its joint
+path, or to another rollout's, may end nearer. The search is the cross-entropy method over offsets of the
 planned joint path at a few knots (linear between them, none at the start), each sample
 rolled out to the episode's end in the planner's own copy of the task with the torque
 
@@ -15,12 +15,16 @@ than the last step alone), plus `penalty` times the depth by which an arm geom g
 table's surface plus `clearance`, or a joint past its range, summed over the steps (a proxy for
 the task's checker, which is run on the winner). The best samples over all iterations are
 rolled out again with the task's own safety checker, best first; the first with no safety
-event that ends nearer than the plan is the refined plan.
+event that ends nearer than the planner's best so far is the refined plan. The plan searched
+around need not be safe: the planner also hands over rollouts that it rolled on through their
+safety events (an arm capsule on the table for a few steps), and the proxy steers the search
+to a safe plan near them.
 
-Measured (docs/RESULTS.md, "A refined plan"): on the five tuning seeds (of 2000-2082) where it
-runs, the search gains 1.2-3.1 cm in about 22 s a seed (48 samples x 24 iterations, 1,152
-rollouts); with the planner, 76 of 83 tuning seeds and 86 of the 100 held-out ones (84
-without it).
+Measured (docs/RESULTS.md, "A refined plan"): about 22 s a search (48 samples x 24 iterations,
+1,152 rollouts of 100 steps) on this machine; with the planner on the held-out seeds
+1000-1099, 89 of 100 (84 without the search), 8 of them refined, 3 of those near the arm's
+base where no candidate moved the object more than 2.6 cm.
+
 Hand-written (about 60 lines of NumPy): the search is small and its rollouts are the task's
 own steps, which a general optimiser would still need as a callback.
 """
