@@ -32,17 +32,17 @@ them with the joints moved together on the way) 84 of 100, no safety event, 12.4
 on average at a load of about 3 (the five: 9.1 ms on the tuning seeds on the same machine,
 the eight 11.6); the misses: 13 objects near the arm's base that no candidate moves, 3
 pushed short. With the search around the chosen plan 86 of 100; around the unsafe rollouts
-too (their repair) **89 of 100**, no safety event, 63.3 ms a step on average (25-88 s of
-planning on each of the 8 seeds refined); the misses: 10 objects near the arm's base and one
-left 5.7 cm away (docs/RESULTS.md, "A refined plan").
+too (their repair) 89; with 36 iterations a search **90 of 100**, no safety event, 78.3 ms a
+step on average (34-129 s of planning on each of the 9 seeds refined); the misses: 10 objects
+near the arm's base (docs/RESULTS.md, "A refined plan").
 
 Cost: each rollout costs as much as running its controller for the episode's remaining steps
 (11 ms a step for the scripted ones), the first candidate is taken on most seeds, and tracking
 the plan costs a comparison; measured in docs/RESULTS.md ("A whole-episode planner").
 `BAGGER_PUSHER_EXPERT` selects the task's expert (`python -m sim_bridge eval-expert`, `render`
 and the expert node): `jacobian` (pusher_jacobian, the default) or `plan` (this). Not the
-default: it does not reach issue 13's 90%, and its first step (the planning, 0.4-88 s) is
-longer than the arbiter's expert timeout in config/pusher.yaml (500 ms).
+default: its first step (the planning, 0.4-129 s) is longer than the arbiter's expert timeout
+in config/pusher.yaml (500 ms).
 """
 
 from __future__ import annotations
@@ -144,7 +144,7 @@ class PusherPlan:
     refine_within: float = 0.12
     repair: bool = True
     refine_rounds: int = 2  # searches around one rollout, each around the last one's result
-    refine_budget: int = 4  # searches in a plan (about 22 s each on this machine)
+    refine_budget: int = 4  # searches in a plan (about 33 s each on this machine)
     name: str = "pusher_plan"
 
     def __post_init__(self) -> None:

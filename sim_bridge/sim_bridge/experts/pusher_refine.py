@@ -20,9 +20,9 @@ around need not be safe: the planner also hands over rollouts that it rolled on 
 safety events (an arm capsule on the table for a few steps), and the proxy steers the search
 to a safe plan near them.
 
-Measured (docs/RESULTS.md, "A refined plan"): about 22 s a search (48 samples x 24 iterations,
-1,152 rollouts of 100 steps) on this machine; with the planner on the held-out seeds
-1000-1099, 89 of 100 (84 without the search), 8 of them refined, 3 of those near the arm's
+Measured (docs/RESULTS.md, "A refined plan"): about 33 s a search (48 samples x 36 iterations,
+1,728 rollouts of 100 steps) on this machine; with the planner on the held-out seeds
+1000-1099, 90 of 100 (84 without the search), 9 of them refined, 4 of those (3 home) near the arm's
 base where no candidate moved the object more than 2.6 cm.
 
 Hand-written (about 60 lines of NumPy): the search is small and its rollouts are the task's
@@ -57,7 +57,7 @@ class Refiner:
     sigma: float = 0.01  # the first spread of the offsets (rad)
     population: int = 48
     elites: int = 6
-    iterations: int = 24
+    iterations: int = 36
     omega: float = 10.0  # the tracking loop's natural frequency (rad/s), as the scripted experts'
     knots: tuple[int, ...] = (4, 8, 12, 16, 22, 30, 45, 65, 99)  # steps with an offset each
     late_weight: float = 0.3
