@@ -34,7 +34,8 @@ the eight 11.6); the misses: 13 objects near the arm's base that no candidate mo
 pushed short. With the search around the chosen plan 86 of 100; around the unsafe rollouts
 too (their repair) 89; with 36 iterations a search **90 of 100**, no safety event, 78.3 ms a
 step on average (34-129 s of planning on each of the 9 seeds refined); the misses: 10 objects
-near the arm's base (docs/RESULTS.md, "A refined plan").
+near the arm's base. On fresh seeds 3000-3099, measured once: 87 of 100 (docs/RESULTS.md, "A
+refined plan").
 
 Cost: each rollout costs as much as running its controller for the episode's remaining steps
 (11 ms a step for the scripted ones), the first candidate is taken on most seeds, and tracking
