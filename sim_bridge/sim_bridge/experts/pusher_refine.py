@@ -49,7 +49,8 @@ class Refined:
     observations: list[np.ndarray]
     actions: list[np.ndarray]
     final_distance: float
-    unsafe: bool
+    unsafe: bool  # a safety event on some step (checked only in an exact rollout)
+    cost: float  # the search's cost (distance, late mean and the safety proxy; 0 when exact)
 
 
 @dataclass
@@ -88,7 +89,7 @@ class Refiner:
         for _ in range(self.iterations):
             samples = mean + std * rng.standard_normal((self.population,) + mean.shape)
             samples[0] = mean
-            costs = np.array([self._run(sim, set_state, q_ref, qd_ref, u_ref, knots, s, False).final_distance
+            costs = np.array([self._run(sim, set_state, q_ref, qd_ref, u_ref, knots, s, False).cost
                               for s in samples])
             order = np.argsort(costs)
             tried.extend((float(costs[i]), samples[i]) for i in order[:self.elites])
@@ -105,8 +106,8 @@ class Refiner:
     def _run(self, sim: Pusher, set_state: Callable[[], None], q_ref: np.ndarray, qd_ref: np.ndarray,
              u_ref: np.ndarray, knots: np.ndarray, offsets: np.ndarray, exact: bool) -> Refined:
         """One rollout with `offsets` at `knots`. Exact: the task's safety checker every step,
-        the observations and actions kept, final_distance the distance. Otherwise final_distance
-        is the search's cost (distance, late mean and the safety proxy)."""
+        the observations and actions kept. Otherwise the search's cost (distance, late mean and
+        the safety proxy) and no observations or actions."""
         m, d = sim.model, sim.data
         n = len(u_ref)
         t_knot = np.concatenate([[0], knots])
@@ -144,5 +145,5 @@ class Refiner:
                 late += sim.distance() / 40
         dist = sim.distance()
         if exact:
-            return Refined(observations, acts, dist, unsafe)
-        return Refined([], [], dist + self.late_weight * late + self.penalty * pen, False)
+            return Refined(observations, acts, dist, unsafe, 0.0)
+        return Refined([], [], dist, False, dist + self.late_weight * late + self.penalty * pen)
