@@ -40,13 +40,14 @@ def _float_list(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"expected numbers like 0.5,-0.5, got {text!r}") from None
 
 
-def make_expert(task: str):
+def make_expert(task: str, live: bool = False):
     """The task's expert: experts.make_expert, and the Pusher's (experts/pusher_plan.make:
-    $BAGGER_PUSHER_EXPERT, `jacobian` unless it says `plan`)."""
+    $BAGGER_PUSHER_EXPERT, else the planner offline and the scripted `jacobian` when `live`,
+    the expert node answering within the arbiter's timeout)."""
     if task == "pusher":
         from .experts.pusher_plan import make as make_pusher
 
-        return make_pusher()
+        return make_pusher(live=live)
     from .experts import make_expert as make
 
     return make(task)
@@ -219,7 +220,7 @@ def _expert(args: argparse.Namespace, ros_args: list[str]) -> int:
         print("sim_bridge expert: --io standard streams (no --mode on-demand, no --cost-ms)", file=sys.stderr)
         return 2
     task = make_task(args.task)
-    expert = make_expert(args.task)
+    expert = make_expert(args.task, live=True)
     try:
         with ros_node(args.node_name, ros_args) as (node, _):
             if args.io == "standard":

@@ -7,10 +7,15 @@ from __future__ import annotations
 import numpy as np
 
 from sim_bridge.experts.pusher_jacobian import PusherJacobian
-from sim_bridge.experts.pusher_plan import PusherPlan, make
+from sim_bridge.experts.pusher_knuckle import PusherKnuckle
+from sim_bridge.experts.pusher_plan import CANDIDATES, PusherPlan, make
 from sim_bridge.experts.pusher_refine import Refiner
 from sim_bridge.experts.pusher_score import episode
 from sim_bridge.tasks import Pusher
+
+
+# The candidates before the upright knuckles (which push some objects near the base home).
+_BEFORE_UPRIGHT = [c for c in CANDIDATES if not c[0].startswith("upright")]
 
 
 def _episode(task: Pusher, expert: PusherPlan | PusherJacobian, seed: int) -> tuple[float, int]:
@@ -18,11 +23,12 @@ def _episode(task: Pusher, expert: PusherPlan | PusherJacobian, seed: int) -> tu
     return dist, events
 
 
-def _planned_home(seed: int, label: str) -> tuple[Pusher, PusherPlan]:
-    """One planned episode on `seed` by the candidates alone (no refiner): the candidate `label`
-    is chosen, complete and safe, and the episode runs as planned to within the success radius
-    with no safety event."""
-    task, expert = Pusher(), PusherPlan(refiner=None)
+def _planned_home(seed: int, label: str, candidates: list | None = None) -> tuple[Pusher, PusherPlan]:
+    """One planned episode on `seed` by the candidates alone (no refiner; `candidates`, else
+    all): the candidate `label` is chosen, complete and safe, and the episode runs as planned to
+    within the success radius with no safety event."""
+    task = Pusher()
+    expert = PusherPlan(refiner=None) if candidates is None else PusherPlan(refiner=None, candidates=candidates)
     dist, events = _episode(task, expert, seed)
     tried = [(r.label, round(r.final_distance, 3), r.unsafe_step, r.cut_step) for r in expert.rollouts]
     chosen = expert._plan
@@ -65,18 +71,41 @@ def test_the_joints_moved_together_reach_an_object_near_the_arms_base() -> None:
     # Seed 2022 (tuning): the object 0.43 m from the shoulder in the plane, where no other
     # candidate moves it (cut or unsafe). The fork at w_rot 0.045 with the joints moved together
     # on the way (sync_max 0.5) pushes it home safely; the same without the synchronisation does
-    # not (the saturated pan lags and the rollout is unsafe or short).
-    task, expert = _planned_home(2022, "sync_t45_w13_s6")
+    # not (the saturated pan lags and the rollout is unsafe or short). Before the upright
+    # knuckles: one of them ends nearer there (0.8 cm against 4.3), so it is chosen with them.
+    task, expert = _planned_home(2022, "sync_t45_w13_s6", _BEFORE_UPRIGHT)
     unsynced = expert._rollout("unsynced", PusherJacobian(w_rot=0.045, omega=13.0, s=0.006), task.reset(2022), 100)
     assert unsynced.unsafe_step is not None or unsynced.final_distance > task.success_radius, unsynced.final_distance
+
+
+def test_the_upright_knuckle_pushes_home_objects_near_the_arms_base() -> None:
+    # Seeds 2012 and 2040 (tuning): objects near the arm's base that no earlier candidate moves
+    # (every one cut or unsafe, or ending 25 cm or more off). The knuckle at the bottom of an
+    # upright bar pushes them home with no safety event; on 2040 only with the joints kept off
+    # their stops: unguarded, the swing round presses the upper-arm roll into its stop.
+    # (The episode may leave the plan by more than match_tol there, the push's contacts
+    # amplifying the start's round-off: the candidate then runs closed-loop, as planned.)
+    task, expert = Pusher(), PusherPlan(refiner=None)
+    for seed in (2012, 2040):
+        dist, events = _episode(task, expert, seed)
+        tried = [(r.label, round(r.final_distance, 3), r.unsafe_step, r.cut_step) for r in expert.rollouts]
+        chosen = expert._plan
+        assert chosen is not None and chosen.label == "upright_s10_l10_w10_z24", tried
+        assert chosen.unsafe_step is None and chosen.final_distance < task.success_radius, tried
+        assert dist < task.success_radius and events == 0, (seed, dist, events, tried)
+        assert min(r.final_distance for r in expert.rollouts[:-1]) > 0.25, tried
+    unguarded = PusherKnuckle(upright=True, starts=20, z_high=-0.24, standoff=0.01, limit_margin=0.06)
+    rollout = expert._rollout("unguarded", unguarded, task.reset(2040), 100, may_cut=False, through=True)
+    assert rollout.unsafe_step is not None, rollout.final_distance
 
 
 def test_an_unsafe_or_hopeless_rollout_is_never_chosen_over_a_safe_one() -> None:
     # Seed 2012 (tuning): the object near the arm's base, which no candidate reaches with the
     # elbow clear of the table: every rollout is cut (out of reach) or unsafe, and the one
     # chosen must not be unsafe (the scripted corner expert's rollout is safe there). The
-    # candidates alone: the refiner's repair of an unsafe one is the next test's.
-    task, expert = Pusher(), PusherPlan(refiner=None)
+    # candidates alone: the refiner's repair of an unsafe one is the next test's. The candidates
+    # before the upright knuckles: the first pushes 2012 home itself (its own test above).
+    task, expert = Pusher(), PusherPlan(refiner=None, candidates=_BEFORE_UPRIGHT)
     obs = task.reset(2012)
     expert.reset()
     chosen = expert.plan(obs)
@@ -109,21 +138,31 @@ def test_off_the_plan_the_chosen_controller_takes_over_in_the_plans_state() -> N
     np.testing.assert_allclose(np.array(ours), np.array(theirs), atol=1e-9)
 
 
-def test_the_variant_is_selectable() -> None:
+def test_the_variant_is_selectable(monkeypatch) -> None:
     assert isinstance(make("jacobian"), PusherJacobian)
     assert isinstance(make("plan"), PusherPlan)
+    # Unset: the planner offline, the scripted expert live (the expert node); the variable
+    # decides both where it is set.
+    monkeypatch.delenv("BAGGER_PUSHER_EXPERT", raising=False)
+    assert isinstance(make(), PusherPlan)
+    assert isinstance(make(live=True), PusherJacobian)
+    monkeypatch.setenv("BAGGER_PUSHER_EXPERT", "plan")
+    assert isinstance(make(live=True), PusherPlan)
+    monkeypatch.setenv("BAGGER_PUSHER_EXPERT", "jacobian")
+    assert isinstance(make(), PusherJacobian)
 
 
 def test_a_plan_short_of_the_goal_is_refined_home() -> None:
     # Seed 2017 (tuning): the best candidate (the knuckle) ends 5.4 cm from the goal, complete
     # and safe; the search around its joint path ends within 5 cm, safe, and the episode runs
-    # exactly as refined. Without the refiner the same planner misses.
+    # exactly as refined. Without the refiner the same planner misses. (The candidates before
+    # the upright knuckles: one of those pushes 2017 home by itself.)
     task = Pusher()
-    plain = PusherPlan(refiner=None)
+    plain = PusherPlan(refiner=None, candidates=_BEFORE_UPRIGHT)
     dist, events = _episode(task, plain, 2017)
     assert plain._plan is not None and not plain._plan.refined
     assert dist > task.success_radius and events == 0, dist
-    expert = PusherPlan()
+    expert = PusherPlan(candidates=_BEFORE_UPRIGHT)
     dist, events = _episode(task, expert, 2017)
     chosen = expert._plan
     assert chosen is not None and chosen.refined and chosen.label == plain._plan.label
@@ -154,8 +193,9 @@ def test_an_unsafe_rollout_near_the_goal_is_repaired_into_a_safe_plan() -> None:
     # through its safety events (the forearm's roll capsule on the table from step 11, while
     # the arm swings round), ends 5.7 cm from the goal; every safe rollout is 26 cm or more
     # off. The search around it finds a safe plan, and a second one around that ends within
-    # 5 cm; the episode runs as planned with no safety event.
-    task, expert = Pusher(), PusherPlan()
+    # 5 cm; the episode runs as planned with no safety event. (The candidates before the
+    # upright knuckles, the first of which pushes 2012 home itself.)
+    task, expert = Pusher(), PusherPlan(candidates=_BEFORE_UPRIGHT)
     dist, events = _episode(task, expert, 2012)
     chosen = expert._plan
     assert chosen is not None and chosen.refined and chosen.label == "tilt_w13_s8", chosen

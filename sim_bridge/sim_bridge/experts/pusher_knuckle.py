@@ -21,6 +21,19 @@ it pushes with the knuckle deep (6 cm) it leaves the object within 0.5 cm of the
 misses are poses the IK does not reach with the fork level and its yaw near the bisector (the
 arm's reach near its base), where it trades the knuckle's depth for them. Not the task's
 expert (experts/__init__.py and __main__.make_expert keep pusher_jacobian).
+
+Upright (`upright=True`, issue 13): the bar upright and the knuckle at its bottom, the prongs
+level and pointing back from the push (`upright_frame`), in place of the level fork. The
+knuckle is then the fork's lowest point and the wrist stands 0.1 m above the push height, so
+the forearm and the elbow clear the table behind an object near the arm's base, where a level
+fork puts them on it or cannot get behind the object; and the sphere pushes alike at any yaw,
+so the contact holds while the forearm turns from pointing back at the base to pointing out.
+Reaching those objects, the arm swings round with the pan and lift saturated and the coupling
+presses the upper-arm roll into its stop; `guard` pushes a joint off a stop it is within
+`guard` of (`guard_ahead` s ahead at its speed) whatever the loop asks. Measured on the tuning
+objects near the base (docs/RESULTS.md, "The upright knuckle"): home from 0.26-0.33 m with no
+safety event on 8 of 18 at the first settings, 15 of 18 over a grid of them; the planner
+(experts/pusher_plan.py) tries the grid where its other candidates fail.
 """
 
 from __future__ import annotations
@@ -33,7 +46,7 @@ from scipy.optimize import least_squares
 
 from ..tasks.base import gymnasium_asset
 
-from .pusher_jacobian import ARM, BAR_RADIUS, OBJECT_RADIUS, OBJECT_Z, PRONG_Y, _rotvec, fork_frame
+from .pusher_jacobian import ARM, BAR_RADIUS, OBJECT_RADIUS, OBJECT_Z, PRONG_Y, _rot2, _rotvec, fork_frame
 
 # The fork's capsules in the frame of tips_arm (pusher_v5.xml): the bar and the two prongs.
 FORK_SEGMENTS = [
@@ -48,6 +61,17 @@ def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     ab = b - a
     t = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0))
     return float(np.linalg.norm(p - (a + t * ab)))
+
+
+def upright_frame(d: np.ndarray, side: float, face: float) -> np.ndarray:
+    """The fork's orientation with its bar upright and the `side` knuckle at its bottom, the
+    prongs level and turned `face` * 45 degrees off d (unit, in the plane): the knuckle's
+    sphere is the fork's lowest point, so the wrist stands a bar's half-length (0.1 m) above
+    the push height and the forearm and elbow clear the table where a level fork's do not."""
+    x = _rot2(face * np.pi / 4, d)
+    xv = np.array([x[0], x[1], 0.0])
+    y = np.array([0.0, 0.0, -side])
+    return np.column_stack([xv, y, np.cross(xv, y)])
 
 
 def _rotz(a: float) -> np.ndarray:
@@ -82,6 +106,14 @@ class PusherKnuckle:
     w_elbow: float = 3.0
     nfev: int = 8  # IK evaluations per step (warm-started from the last step's solution)
     starts: int = 1  # IK starts per knuckle and face at an episode's first step
+    # The bar upright, the knuckle at its bottom (upright_frame), in place of the level fork.
+    upright: bool = False
+    # A joint within this of a stop is pushed off it (`guard_torque`, N m) whatever the loop asks:
+    # the saturated pan and lift swinging the arm round press the upper-arm roll into its stop
+    # through the coupling (None: no guard).
+    guard: float | None = None
+    guard_torque: float = 1.0
+    guard_ahead: float = 0.0  # s: the guard looks at the joint this far ahead at its speed
     name: str = "pusher_knuckle"
     _model: mujoco.MjModel = field(init=False, repr=False)
     _data: mujoco.MjData = field(init=False, repr=False)
@@ -116,6 +148,9 @@ class PusherKnuckle:
             if _seg_dist(centre, pa, pb) <= radius:
                 return False
         return True
+
+    def _frame(self, d: np.ndarray, side: float, face: float) -> np.ndarray:
+        return upright_frame(d, side, face) if self.upright else fork_frame(d, side, face)
 
     @staticmethod
     def knuckle(side: float) -> np.ndarray:
@@ -163,7 +198,7 @@ class PusherKnuckle:
         best: tuple[float, tuple[float, float], np.ndarray] | None = None
         for side in (1.0, -1.0):
             for face in (1.0, -1.0):
-                r_des = fork_frame(-d, side, face)
+                r_des = self._frame(-d, side, face)
                 for k in range(self.starts):
                     q0 = q if k == 0 else rng.uniform(lo, hi)
                     qs, cost = self._ik(q0, self.knuckle(side), target, r_des, 40)
@@ -186,7 +221,7 @@ class PusherKnuckle:
         # The knuckle pushes along its outward bisector, the inner corner's reversed. Its
         # sphere pushes the same at any yaw: the yaw is held where the last step's solution
         # has it, within yaw_free of that bisector on d (past it a capsule turns to the object).
-        r_des = fork_frame(-d, side, face)
+        r_des = self._frame(-d, side, face)
         _, r_ref = self._fk(self._q_ref, np.zeros(3))
         e_yaw = float(_rotvec(r_des @ r_ref.T)[2])
         r_des = _rotz(-float(np.clip(e_yaw, -self.yaw_free, self.yaw_free))) @ r_des
@@ -246,4 +281,8 @@ class PusherKnuckle:
         near_stop = ((ahead < self._range[:, 0] + 0.02) & (qd < 0)) | ((ahead > self._range[:, 1] - 0.02) & (qd > 0))
         acc = np.where(near_stop, np.minimum(acc * np.sign(qd), 0.0) * np.sign(qd) - qd / self.brake_s, acc)
         u = mass @ acc + self._joint_damping * qd + dat.qfrc_bias[:ARM]
+        if self.guard is not None:
+            at = q + qd * self.guard_ahead
+            u = np.where(at > self._range[:, 1] - self.guard, np.minimum(u, -self.guard_torque), u)
+            u = np.where(at < self._range[:, 0] + self.guard, np.maximum(u, self.guard_torque), u)
         return np.clip(u, -self.u_max, self.u_max)

@@ -49,9 +49,11 @@ in config/pusher.yaml (500 ms).
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, Protocol
 
 import mujoco
@@ -74,6 +76,22 @@ class _Controller(Protocol):
     def act(self, observation: np.ndarray) -> np.ndarray: ...
 
 
+def _upright(standoff: float, lead: float, omega: float, z_high: float) -> PusherKnuckle:
+    """The knuckle at the bottom of an upright bar (pusher_knuckle.upright_frame): the wrist
+    0.1 m above the push height, so the forearm and elbow clear the table behind objects near
+    the arm's base; 20 IK starts; the joints kept off their stops (`guard`: swinging round to
+    those objects, the saturated pan and lift press the upper-arm roll into its stop)."""
+    return PusherKnuckle(upright=True, starts=20, standoff=standoff, lead=lead, omega=omega, z_high=z_high,
+                         limit_margin=0.06, guard=0.02, guard_torque=2.0, guard_ahead=0.05)
+
+
+# Its settings: (standoff, lead, omega, z_high), the first measured first. The push is narrow
+# (a sphere on a cylinder: settings 5 mm apart take different objects home, docs/RESULTS.md),
+# and a rollout costs about 0.5 s, so the planner tries the grid where nothing earlier did.
+UPRIGHT_FIRST = (0.01, 0.01, 10.0, -0.24)
+UPRIGHT_GRID = sorted(itertools.product((0.0, 0.005, 0.01), (0.005, 0.01), (10.0, 13.0), (-0.24, -0.25)),
+                      key=lambda c: c != UPRIGHT_FIRST)
+
 # Candidates in the order they are tried: (label, factory). Tuned on seeds 2000 and up.
 CANDIDATES: list[tuple[str, Callable[[], _Controller]]] = [
     ("corner", lambda: PusherJacobian()),
@@ -93,6 +111,9 @@ CANDIDATES: list[tuple[str, Callable[[], _Controller]]] = [
     # no longer lags the others into postures with the forearm on the table.
     ("sync_t45_w13_s6", lambda: PusherSynced(w_rot=0.045, omega=13.0, s=0.006, sync_max=0.5)),
     ("sync_t45_w12_s6", lambda: PusherSynced(w_rot=0.045, omega=12.0, s=0.006, sync_max=0.3)),
+    # The knuckle at the bottom of an upright bar, over a grid of its settings (_upright).
+    *[(f"upright_s{1000 * s:.0f}_l{1000 * le:.0f}_w{w:.0f}_z{-100 * z:.0f}", partial(_upright, s, le, w, z))
+      for s, le, w, z in UPRIGHT_GRID],
 ]
 
 # Attributes of a controller that are its model copy or scratch space, not its state.
@@ -297,12 +318,17 @@ class PusherPlan:
 
 ENV = "BAGGER_PUSHER_EXPERT"
 VARIANTS = ("plan", "jacobian")
-DEFAULT_VARIANT = "jacobian"
+# Offline (eval-expert, render): the planner. Live (the expert node, answering each step within
+# the arbiter's expert_timeout_ms): the scripted corner expert, as the planner's first step
+# plans for 0.2 s in the median and up to 75 s where it searches (docs/RESULTS.md).
+DEFAULT_VARIANT = "plan"
+LIVE_VARIANT = "jacobian"
 
 
-def make(variant: str | None = None) -> _Controller:
-    """The Pusher expert `variant` (or $BAGGER_PUSHER_EXPERT, else DEFAULT_VARIANT)."""
-    v = variant if variant is not None else os.environ.get(ENV, DEFAULT_VARIANT)
+def make(variant: str | None = None, live: bool = False) -> _Controller:
+    """The Pusher expert `variant` (or $BAGGER_PUSHER_EXPERT, else LIVE_VARIANT for the live
+    expert node and DEFAULT_VARIANT offline)."""
+    v = variant if variant is not None else os.environ.get(ENV, LIVE_VARIANT if live else DEFAULT_VARIANT)
     if v == "plan":
         return PusherPlan()
     if v == "jacobian":
