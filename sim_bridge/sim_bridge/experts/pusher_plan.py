@@ -6,7 +6,9 @@ the reset's mj_forward leaves no lag between the observed bodies and the physics
 sets that state on its own copy of the task (pusher_v5.xml, the same physics) and rolls each
 candidate controller out to the episode's end: candidates are the scripted experts
 (`pusher_jacobian`'s inner corner, `pusher_knuckle`'s knuckle, `pusher_sweep`'s corner with
-the joints synchronised on the way) under a few settings of their approach and joint loop.
+the joints synchronised on the way) under a few settings of their approach and joint loop,
+then `pusher_knuckle`'s knuckle at the bottom of an upright bar over a grid of 24 settings
+(for the objects near the arm's base).
 Candidates are tried in a fixed order; the first whose rollout ends
 within `accept` of the goal with no safety event (no joint past its stop, no arm-table or
 arm-arm contact, the object on the table: the task's own checker, every step) is taken, else
@@ -35,15 +37,19 @@ pushed short. With the search around the chosen plan 86 of 100; around the unsaf
 too (their repair) 89; with 36 iterations a search **90 of 100**, no safety event, 78.3 ms a
 step on average (34-129 s of planning on each of the 9 seeds refined); the misses: 10 objects
 near the arm's base. On fresh seeds 3000-3099, measured once: 87 of 100 (docs/RESULTS.md, "A
-refined plan").
+refined plan"). With the upright knuckle's grid: held-out **99 of 100**, fresh 3000-3099 and
+4000-4099 97 of 100 each, no safety event; planning at the first step 0.2 s in the median,
+1.3-1.5 s at the 90th percentile, up to 75 s where the refiner searches (docs/RESULTS.md, "The
+upright knuckle").
 
 Cost: each rollout costs as much as running its controller for the episode's remaining steps
 (11 ms a step for the scripted ones), the first candidate is taken on most seeds, and tracking
 the plan costs a comparison; measured in docs/RESULTS.md ("A whole-episode planner").
 `BAGGER_PUSHER_EXPERT` selects the task's expert (`python -m sim_bridge eval-expert`, `render`
-and the expert node): `jacobian` (pusher_jacobian, the default) or `plan` (this). Not the
-default: its first step (the planning, 0.4-129 s) is longer than the arbiter's expert timeout
-in config/pusher.yaml (500 ms).
+and the expert node): `plan` (this) or `jacobian` (pusher_jacobian). Unset, the offline tools
+(eval-expert, render) take this and the live expert node `jacobian`: the planning at the first
+step (up to 75 s where the refiner searches) can be longer than the arbiter's expert timeout in
+config/pusher.yaml (500 ms).
 """
 
 from __future__ import annotations
