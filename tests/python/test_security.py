@@ -185,7 +185,8 @@ def test_a_rogue_changes_nothing_in_the_secure_loop(secure_ready, tmp_path: Path
     clean = _demo(tmp_path / "clean", "--secure", *mode)
     assert clean.returncode == 0, clean.stdout[-3000:] + clean.stderr[-3000:]
 
-    for attempt in (1, 2):
+    attempts = 3
+    for attempt in range(1, attempts + 1):
         rogue = Rogue()
         out = tmp_path / f"attacked{attempt}"
         try:
@@ -196,8 +197,9 @@ def test_a_rogue_changes_nothing_in_the_secure_loop(secure_ready, tmp_path: Path
         # The arbiter refused none of the rogue's expert/command samples: none reached it, its
         # participant never matched the rogue's writer (one-sided RustDDS / Fast DDS discovery,
         # ros_harness.start_nodes; seen once in a fresh-clone run, the sim refusing all 1800 of
-        # the rogue's commands meanwhile). Such a run says nothing about pinning: run it again.
-        if attempt == 1 and attacked.returncode == 0 and rogue.pinning_refused == 0:
+        # the rogue's commands meanwhile; twice in a row once, 2026-12-24, on-demand, the 2 cores
+        # busy). Such a run says nothing about pinning: run it again, up to `attempts` runs.
+        if attempt < attempts and attacked.returncode == 0 and rogue.pinning_refused == 0:
             print("[test_security] LAST RESORT: the arbiter saw none of the rogue's samples; "
                   "running the attacked loop again", file=sys.stderr)
             continue
