@@ -4,10 +4,11 @@ planned, and off the plan it hands over to the chosen controller in the state th
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from sim_bridge.experts.pusher_jacobian import PusherJacobian
-from sim_bridge.experts.pusher_knuckle import PusherKnuckle
 from sim_bridge.experts.pusher_plan import CANDIDATES, PusherPlan, make
 from sim_bridge.experts.pusher_refine import Refiner
 from sim_bridge.experts.pusher_score import episode
@@ -23,14 +24,17 @@ def _episode(task: Pusher, expert: PusherPlan | PusherJacobian, seed: int) -> tu
     return dist, events
 
 
-def _planned_home(seed: int, label: str, candidates: list | None = None) -> tuple[Pusher, PusherPlan]:
-    """One planned episode on `seed` by the candidates alone (no refiner; `candidates`, else
-    all): the candidate `label` is chosen, complete and safe, and the episode runs as planned to
-    within the success radius with no safety event."""
-    task = Pusher()
-    expert = PusherPlan(refiner=None) if candidates is None else PusherPlan(refiner=None, candidates=candidates)
+def _tried(expert: PusherPlan) -> list[tuple[str, float, int | None, int | None]]:
+    return [(r.label, round(r.final_distance, 3), r.unsafe_step, r.cut_step) for r in expert.rollouts]
+
+
+def _planned_home(seed: int, label: str, candidates: list = CANDIDATES) -> tuple[Pusher, PusherPlan]:
+    """One planned episode on `seed` by the `candidates` alone (no refiner): the candidate
+    `label` is chosen, complete and safe, and the episode runs as planned to within the success
+    radius with no safety event."""
+    task, expert = Pusher(), PusherPlan(refiner=None, candidates=list(candidates))
     dist, events = _episode(task, expert, seed)
-    tried = [(r.label, round(r.final_distance, 3), r.unsafe_step, r.cut_step) for r in expert.rollouts]
+    tried = _tried(expert)
     chosen = expert._plan
     assert chosen is not None and chosen.label == label, tried
     assert dist < task.success_radius and events == 0, (dist, events, tried)
@@ -88,13 +92,13 @@ def test_the_upright_knuckle_pushes_home_objects_near_the_arms_base() -> None:
     task, expert = Pusher(), PusherPlan(refiner=None)
     for seed in (2012, 2040):
         dist, events = _episode(task, expert, seed)
-        tried = [(r.label, round(r.final_distance, 3), r.unsafe_step, r.cut_step) for r in expert.rollouts]
+        tried = _tried(expert)
         chosen = expert._plan
         assert chosen is not None and chosen.label == "upright_s10_l10_w10_z24", tried
         assert chosen.unsafe_step is None and chosen.final_distance < task.success_radius, tried
         assert dist < task.success_radius and events == 0, (seed, dist, events, tried)
         assert min(r.final_distance for r in expert.rollouts[:-1]) > 0.25, tried
-    unguarded = PusherKnuckle(upright=True, starts=20, z_high=-0.24, standoff=0.01, limit_margin=0.06)
+    unguarded = replace(dict(CANDIDATES)["upright_s10_l10_w10_z24"](), guard=None)
     rollout = expert._rollout("unguarded", unguarded, task.reset(2040), 100, may_cut=False, through=True)
     assert rollout.unsafe_step is not None, rollout.final_distance
 

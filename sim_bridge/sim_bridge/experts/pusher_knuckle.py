@@ -19,8 +19,8 @@ d; the IK solution's rate fed forward to the joint loop.
 Measured on seeds 2000-2029 (tuning): 10 of 30 within 5 cm (pusher_jacobian: 23 of 30). Where
 it pushes with the knuckle deep (6 cm) it leaves the object within 0.5 cm of the goal; the
 misses are poses the IK does not reach with the fork level and its yaw near the bisector (the
-arm's reach near its base), where it trades the knuckle's depth for them. Not the task's
-expert (experts/__init__.py and __main__.make_expert keep pusher_jacobian).
+arm's reach near its base), where it trades the knuckle's depth for them. Not an expert of
+its own: a candidate of the planner (experts/pusher_plan.py), level once and upright over a grid.
 
 Upright (`upright=True`, issue 13): the bar upright and the knuckle at its bottom, the prongs
 level and pointing back from the push (`upright_frame`), in place of the level fork. The
@@ -281,6 +281,9 @@ class PusherKnuckle:
         near_stop = ((ahead < self._range[:, 0] + 0.02) & (qd < 0)) | ((ahead > self._range[:, 1] - 0.02) & (qd > 0))
         acc = np.where(near_stop, np.minimum(acc * np.sign(qd), 0.0) * np.sign(qd) - qd / self.brake_s, acc)
         u = mass @ acc + self._joint_damping * qd + dat.qfrc_bias[:ARM]
+        # The brake above shapes the acceleration, so a joint pressed into its stop at rest (qd
+        # near 0) or by the coupling once other joints' torques clip escapes it; the guard acts on
+        # the joint's own torque.
         if self.guard is not None:
             at = q + qd * self.guard_ahead
             u = np.where(at > self._range[:, 1] - self.guard, np.minimum(u, -self.guard_torque), u)
